@@ -1,0 +1,66 @@
+//! One function per subcommand; each checks its outputs' formats before doing any work.
+
+use crate::args::{Cli, Command, DepthArgs, PointcloudArgs};
+use anyhow::{bail, Context, Result};
+use sd360_core::io::{color, maps, ply, preview};
+use sd360_core::pointcloud::{self, CloudOptions};
+use sd360_core::MapKind;
+use std::path::Path;
+
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Depth(a) => depth(&a),
+        Command::Pointcloud(a) => pointcloud(&a),
+    }
+}
+
+fn check_preview_path(path: &Path) -> Result<()> {
+    if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+        bail!("{}: a preview is written as .png", path.display());
+    }
+    Ok(())
+}
+
+fn depth(a: &DepthArgs) -> Result<()> {
+    maps::check_map_path(&a.output)?;
+    if let Some(p) = &a.preview {
+        check_preview_path(p)?;
+    }
+    if !(a.baseline.is_finite() && a.baseline > 0.0) {
+        bail!("--baseline must be a positive number of metres, got {}", a.baseline);
+    }
+    let disparity = maps::read_map(&a.disparity, MapKind::Disparity)?;
+    let depth = disparity.disparity_to_depth(a.baseline);
+    maps::write_map(&a.output, &depth, MapKind::Depth)?;
+    if let Some(p) = &a.preview {
+        preview::write_preview(p, &depth, MapKind::Depth)?;
+    }
+    Ok(())
+}
+
+fn pointcloud(a: &PointcloudArgs) -> Result<()> {
+    if !a.output.extension().is_some_and(|e| e.eq_ignore_ascii_case("ply")) {
+        bail!("{}: point clouds are written as .ply", a.output.display());
+    }
+    let depth = maps::read_map(&a.depth, MapKind::Depth)?;
+    let image = match &a.color {
+        Some(p) => Some(color::read_color(p)?),
+        None => None,
+    };
+    let options = CloudOptions {
+        min_range: a.min_range,
+        max_range: a.max_range.unwrap_or(f32::INFINITY),
+        pole_crop: a.pole_crop,
+    };
+    let cloud = pointcloud::from_depth(&depth, image.as_ref(), &options).with_context(|| {
+        format!(
+            "{} with {}",
+            a.depth.display(),
+            a.color.as_deref().unwrap_or(Path::new("no colour")).display()
+        )
+    })?;
+    let format = if a.ascii { ply::PlyFormat::Ascii } else { ply::PlyFormat::default() };
+    ply::write_ply(&a.output, &cloud, format)?;
+    eprintln!("sd360: wrote {} points to {}", cloud.len(), a.output.display());
+    Ok(())
+}

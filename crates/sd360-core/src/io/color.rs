@@ -1,0 +1,182 @@
+//! Colour images in: PNG and JPEG, 8 or 16 bit, grey, RGB or RGBA, as float RGB in [0, 1].
+
+use super::{extension, write_atomic};
+use crate::error::{Error, Result};
+use image::ImageEncoder;
+use std::path::{Path, PathBuf};
+
+/// Interleaved RGB, row-major, values in [0, 1].
+#[derive(Debug, Clone, PartialEq)]
+pub struct ColorImage {
+    pub height: usize,
+    pub width: usize,
+    pub data: Vec<f32>,
+}
+
+impl ColorImage {
+    pub fn pixel(&self, row: usize, col: usize) -> [f32; 3] {
+        let i = 3 * (row * self.width + col);
+        [self.data[i], self.data[i + 1], self.data[i + 2]]
+    }
+
+    /// 8-bit RGB, rounded.
+    pub fn to_rgb8(&self) -> Vec<u8> {
+        self.data.iter().map(|&v| unit_to_u8(v)).collect()
+    }
+
+    fn size_text(&self) -> String {
+        format!("{}x{}", self.width, self.height)
+    }
+}
+
+pub(crate) fn unit_to_u8(v: f32) -> u8 {
+    (v.clamp(0.0, 1.0) * 255.0).round() as u8
+}
+
+/// Reads a PNG or JPEG into float RGB.
+pub fn read_color(path: &Path) -> Result<ColorImage> {
+    let ext = extension(path);
+    if !matches!(ext.as_str(), "png" | "jpg" | "jpeg") {
+        return Err(Error::UnsupportedFormat {
+            path: path.to_owned(),
+            extension: ext,
+            expected: ".png, .jpg, .jpeg",
+        });
+    }
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let decoded = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .decode()
+        .map_err(|e| Error::Decode {
+            path: path.to_owned(),
+            message: e.to_string(),
+        })?;
+    let rgb = decoded.to_rgb32f();
+    Ok(ColorImage {
+        height: rgb.height() as usize,
+        width: rgb.width() as usize,
+        data: rgb.into_raw(),
+    })
+}
+
+/// Fails unless the image is twice as wide as high.
+pub fn check_equirect(path: &Path, image: &ColorImage) -> Result<()> {
+    if image.width != 2 * image.height || image.height == 0 {
+        return Err(Error::Aspect {
+            path: path.to_owned(),
+            width: image.width,
+            height: image.height,
+        });
+    }
+    Ok(())
+}
+
+/// Fails unless two files have the same size; names both in the message.
+pub fn check_same_size(
+    first: &Path,
+    first_size: (usize, usize),
+    second: &Path,
+    second_size: (usize, usize),
+) -> Result<()> {
+    if first_size != second_size {
+        let text = |(h, w): (usize, usize)| format!("{w}x{h}");
+        return Err(Error::SizeMismatch {
+            first: PathBuf::from(first),
+            first_size: text(first_size),
+            second: PathBuf::from(second),
+            second_size: text(second_size),
+        });
+    }
+    Ok(())
+}
+
+/// Reads a top/bottom pair and checks that both are equirectangular and of one size.
+pub fn read_pair(top: &Path, bottom: &Path) -> Result<(ColorImage, ColorImage)> {
+    let t = read_color(top)?;
+    let b = read_color(bottom)?;
+    check_equirect(top, &t)?;
+    if (t.height, t.width) != (b.height, b.width) {
+        return Err(Error::SizeMismatch {
+            first: top.to_owned(),
+            first_size: t.size_text(),
+            second: bottom.to_owned(),
+            second_size: b.size_text(),
+        });
+    }
+    Ok((t, b))
+}
+
+/// Writes 8-bit RGB as PNG.
+pub fn write_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> Result<()> {
+    assert_eq!(rgb.len(), 3 * width * height, "RGB buffer does not match its size");
+    write_atomic(path, |w| {
+        image::codecs::png::PngEncoder::new(w)
+            .write_image(rgb, width as u32, height as u32, image::ExtendedColorType::Rgb8)
+            .map_err(std::io::Error::other)
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use image::{ImageBuffer, Luma, Rgb, Rgba};
+
+    #[test]
+    fn reads_every_supported_layout() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = |n: &str| dir.path().join(n);
+        ImageBuffer::<Rgb<u8>, _>::from_fn(4, 2, |x, y| Rgb([x as u8 * 60, y as u8 * 255, 7]))
+            .save(p("rgb8.png"))
+            .unwrap();
+        ImageBuffer::<Luma<u16>, _>::from_fn(4, 2, |x, _| Luma([x as u16 * 20000]))
+            .save(p("grey16.png"))
+            .unwrap();
+        ImageBuffer::<Rgba<u8>, _>::from_fn(4, 2, |_, _| Rgba([255, 0, 51, 10]))
+            .save(p("rgba8.png"))
+            .unwrap();
+        ImageBuffer::<Rgb<u8>, _>::from_fn(16, 8, |_, _| Rgb([200, 100, 50]))
+            .save(p("rgb.jpg"))
+            .unwrap();
+
+        let rgb = read_color(&p("rgb8.png")).unwrap();
+        assert_eq!((rgb.height, rgb.width), (2, 4));
+        assert_eq!(rgb.pixel(1, 2), [120.0 / 255.0, 1.0, 7.0 / 255.0]);
+        let grey = read_color(&p("grey16.png")).unwrap();
+        let g = 60000.0 / 65535.0;
+        assert!(grey.pixel(0, 3).iter().all(|v| (v - g).abs() < 1e-6));
+        let rgba = read_color(&p("rgba8.png")).unwrap();
+        assert_eq!(rgba.pixel(0, 0), [1.0, 0.0, 0.2]);
+        let jpg = read_color(&p("rgb.jpg")).unwrap();
+        let px = jpg.pixel(4, 8);
+        assert!((px[0] - 200.0 / 255.0).abs() < 0.03, "{px:?}");
+    }
+
+    #[test]
+    fn clear_errors_for_bad_inputs() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.png");
+        let e = read_color(&missing).unwrap_err().to_string();
+        assert!(e.contains("missing.png") && e.contains("not found"), "{e}");
+
+        let corrupt = dir.path().join("corrupt.png");
+        std::fs::write(&corrupt, b"\x89PNG\r\n\x1a\nthis is not a png").unwrap();
+        let e = read_color(&corrupt).unwrap_err().to_string();
+        assert!(e.contains("corrupt.png") && e.contains("cannot decode"), "{e}");
+
+        let e = read_color(Path::new("x.tiff")).unwrap_err().to_string();
+        assert!(e.contains("unsupported"), "{e}");
+
+        let top = dir.path().join("top.png");
+        let bottom = dir.path().join("bottom.png");
+        let square = dir.path().join("square.png");
+        ImageBuffer::<Rgb<u8>, _>::new(8, 4).save(&top).unwrap();
+        ImageBuffer::<Rgb<u8>, _>::new(16, 8).save(&bottom).unwrap();
+        ImageBuffer::<Rgb<u8>, _>::new(8, 8).save(&square).unwrap();
+        let e = read_pair(&top, &bottom).unwrap_err().to_string();
+        assert!(e.contains("bottom.png") && e.contains("16x8") && e.contains("8x4"), "{e}");
+        let e = read_pair(&square, &square).unwrap_err().to_string();
+        assert!(e.contains("square.png") && e.contains("twice as wide"), "{e}");
+        assert!(read_pair(&top, &top).is_ok());
+    }
+}

@@ -1,0 +1,16 @@
+//! sd360-core: 360° stereo depth from a top and a bottom equirectangular camera.
+//!
+//! - [`geometry`]: rows, angles, rays, the polar map and disparity ↔ depth (paper Eq. 1).
+//! - [`pointcloud`]: depth + colour → points in the top camera's frame.
+//! - [`io`]: colour images in (PNG/JPEG), depth/disparity maps out (EXR, 16-bit PNG, NPY), colour-mapped
+//!   previews and PLY point clouds, every file written atomically.
+
+pub mod error;
+pub mod geometry;
+pub mod io;
+pub mod map;
+pub mod pointcloud;
+
+pub use error::{Error, Result};
+pub use geometry::{Equirect, DEFAULT_BASELINE};
+pub use map::{MapKind, ScalarMap};
