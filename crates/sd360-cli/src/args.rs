@@ -1,6 +1,6 @@
 //! Command-line flags (clap). Only parsing lives here; `commands` turns them into work.
 
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
 #[derive(Debug, Parser)]
@@ -20,6 +20,15 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Estimate depth from a top and a bottom equirectangular image (one pair, or two directories).
+    #[command(after_help = "Examples:\n  sd360 infer top.png bottom.png -o depth.exr\n  \
+sd360 infer top.png bottom.png -o depth.png --disparity disp.npy --ply cloud.ply --preview depth_preview.png\n  \
+sd360 infer --top-dir up/ --bottom-dir down/ --out-dir out/ --outputs depth,preview,ply\n\n\
+Without --model the default model built into the binary runs. Inputs of any 2:1 size are resized\n\
+to the model's size and the result back; disparity in degrees does not depend on resolution.")]
+    Infer(InferArgs),
+    /// Render a synthetic top-bottom 360° stereo dataset (rooms) with exact ground truth.
+    Synth(crate::synth::SynthArgs),
     /// Convert a disparity map (degrees) into depth (metres) by the paper's Eq. 1.
     #[command(after_help = "Examples:\n  sd360 depth disp.npy -o depth.exr\n  \
 sd360 depth disp.exr -o depth.png --baseline 0.25 --preview depth_preview.png")]
@@ -28,6 +37,88 @@ sd360 depth disp.exr -o depth.png --baseline 0.25 --preview depth_preview.png")]
     #[command(after_help = "Examples:\n  sd360 pointcloud depth.exr --color top.png -o cloud.ply\n  \
 sd360 pointcloud depth.npy -o cloud.ply --ascii --max-range 10 --pole-crop 0.05")]
     Pointcloud(PointcloudArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct InferArgs {
+    /// Top camera image (PNG or JPEG, 2:1); the reference view of every output.
+    #[arg(required_unless_present = "top_dir")]
+    pub top: Option<PathBuf>,
+    /// Bottom camera image, the same size as the top one.
+    #[arg(required_unless_present = "top_dir")]
+    pub bottom: Option<PathBuf>,
+    /// Depth output (.exr, .png in mm, .npy).
+    #[arg(short, long, conflicts_with = "top_dir")]
+    pub output: Option<PathBuf>,
+    /// Disparity output in degrees (.exr, .png × 256, .npy).
+    #[arg(long, conflicts_with = "top_dir")]
+    pub disparity: Option<PathBuf>,
+    /// Coloured point cloud (.ply) in the top camera's frame.
+    #[arg(long, conflicts_with = "top_dir")]
+    pub ply: Option<PathBuf>,
+    /// Colour-mapped depth preview (.png, near = warm).
+    #[arg(long, conflicts_with = "top_dir")]
+    pub preview: Option<PathBuf>,
+
+    /// Directory of top images; pairs are matched by file name in --bottom-dir.
+    #[arg(long, requires_all = ["bottom_dir", "out_dir"], conflicts_with_all = ["top", "bottom"])]
+    pub top_dir: Option<PathBuf>,
+    /// Directory of bottom images.
+    #[arg(long)]
+    pub bottom_dir: Option<PathBuf>,
+    /// Directory for the outputs, named <stem>.<output>.<ext>.
+    #[arg(long)]
+    pub out_dir: Option<PathBuf>,
+    /// Outputs per pair in directory mode.
+    #[arg(long, value_delimiter = ',', default_values = ["depth", "preview"])]
+    pub outputs: Vec<OutputKind>,
+    /// Map format in directory mode.
+    #[arg(long, default_value = "exr")]
+    pub format: MapFormat,
+
+    /// Model file exported by python-export (default: the model built into the binary).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Camera baseline in metres (default: the model's).
+    #[arg(long)]
+    pub baseline: Option<f64>,
+    /// CPU threads (0 = one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Do not wrap the image around at its left/right edges (repeat the border columns instead).
+    #[arg(long)]
+    pub no_wrap: bool,
+    /// Points farther than this are left out of point clouds, metres.
+    #[arg(long, default_value_t = 50.0)]
+    pub max_range: f32,
+    /// Fraction of rows left out of point clouds at each pole.
+    #[arg(long, default_value_t = 0.05)]
+    pub pole_crop: f32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum OutputKind {
+    Depth,
+    Disparity,
+    Preview,
+    Ply,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MapFormat {
+    Exr,
+    Png,
+    Npy,
+}
+
+impl MapFormat {
+    pub fn extension(self) -> &'static str {
+        match self {
+            MapFormat::Exr => "exr",
+            MapFormat::Png => "png",
+            MapFormat::Npy => "npy",
+        }
+    }
 }
 
 #[derive(Debug, Args)]

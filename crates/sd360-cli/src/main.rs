@@ -2,6 +2,8 @@
 
 mod args;
 mod commands;
+mod model_source;
+mod synth;
 
 use clap::Parser;
 

@@ -5,11 +5,16 @@
 //! - [`io`]: colour images in (PNG/JPEG), depth/disparity maps out (EXR, 16-bit PNG, NPY), colour-mapped
 //!   previews and PLY point clouds, every file written atomically.
 
+pub mod backend;
 pub mod error;
 pub mod geometry;
 pub mod io;
 pub mod map;
+pub mod model;
+pub mod pipeline;
 pub mod pointcloud;
+pub mod preprocess;
+pub mod resample;
 
 pub use error::{Error, Result};
 pub use geometry::{Equirect, DEFAULT_BASELINE};

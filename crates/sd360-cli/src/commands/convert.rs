@@ -1,27 +1,14 @@
-//! One function per subcommand; each checks its outputs' formats before doing any work.
+//! File conversions: disparity → depth, depth → point cloud.
 
-use crate::args::{Cli, Command, DepthArgs, PointcloudArgs};
+use super::{check_ply_path, check_preview_path};
+use crate::args::{DepthArgs, PointcloudArgs};
 use anyhow::{bail, Context, Result};
 use sd360_core::io::{color, maps, ply, preview};
 use sd360_core::pointcloud::{self, CloudOptions};
 use sd360_core::MapKind;
 use std::path::Path;
 
-pub fn run(cli: Cli) -> Result<()> {
-    match cli.command {
-        Command::Depth(a) => depth(&a),
-        Command::Pointcloud(a) => pointcloud(&a),
-    }
-}
-
-fn check_preview_path(path: &Path) -> Result<()> {
-    if !path.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
-        bail!("{}: a preview is written as .png", path.display());
-    }
-    Ok(())
-}
-
-fn depth(a: &DepthArgs) -> Result<()> {
+pub fn depth(a: &DepthArgs) -> Result<()> {
     maps::check_map_path(&a.output)?;
     if let Some(p) = &a.preview {
         check_preview_path(p)?;
@@ -38,10 +25,8 @@ fn depth(a: &DepthArgs) -> Result<()> {
     Ok(())
 }
 
-fn pointcloud(a: &PointcloudArgs) -> Result<()> {
-    if !a.output.extension().is_some_and(|e| e.eq_ignore_ascii_case("ply")) {
-        bail!("{}: point clouds are written as .ply", a.output.display());
-    }
+pub fn pointcloud(a: &PointcloudArgs) -> Result<()> {
+    check_ply_path(&a.output)?;
     let depth = maps::read_map(&a.depth, MapKind::Depth)?;
     let image = match &a.color {
         Some(p) => Some(color::read_color(p)?),

@@ -1,0 +1,169 @@
+//! `sd360 infer`: one pair, or every pair of two directories.
+
+use super::{check_ply_path, check_preview_path};
+use crate::args::{InferArgs, OutputKind};
+use crate::model_source;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use sd360_core::backend::tract::TractBackend;
+use sd360_core::io::{color, maps, ply, preview};
+use sd360_core::pipeline::{Estimate, Estimator};
+use sd360_core::pointcloud::{self, CloudOptions};
+use sd360_core::preprocess::Padding;
+use sd360_core::MapKind;
+use std::path::{Path, PathBuf};
+
+/// Where one pair's results go; every field optional.
+#[derive(Debug, Default)]
+struct Targets {
+    depth: Option<PathBuf>,
+    disparity: Option<PathBuf>,
+    preview: Option<PathBuf>,
+    ply: Option<PathBuf>,
+}
+
+impl Targets {
+    fn check(&self) -> Result<()> {
+        if let Some(p) = &self.depth {
+            maps::check_map_path(p)?;
+        }
+        if let Some(p) = &self.disparity {
+            maps::check_map_path(p)?;
+        }
+        if let Some(p) = &self.preview {
+            check_preview_path(p)?;
+        }
+        if let Some(p) = &self.ply {
+            check_ply_path(p)?;
+        }
+        if self.depth.is_none() && self.disparity.is_none() && self.preview.is_none() && self.ply.is_none() {
+            bail!("nothing to write: give -o DEPTH, --disparity, --preview or --ply");
+        }
+        Ok(())
+    }
+}
+
+pub fn infer(a: &InferArgs) -> Result<()> {
+    if let Some(b) = a.baseline {
+        if !(b.is_finite() && b > 0.0) {
+            bail!("--baseline must be a positive number of metres, got {b}");
+        }
+    }
+    let single = Targets {
+        depth: a.output.clone(),
+        disparity: a.disparity.clone(),
+        preview: a.preview.clone(),
+        ply: a.ply.clone(),
+    };
+    if a.top_dir.is_none() {
+        single.check()?;
+    }
+    let model = model_source::load(a.model.as_deref())?;
+    let backend = TractBackend::new(&model, a.threads)?;
+    let padding = if a.no_wrap { Padding::Edge } else { Padding::Wrap };
+    let mut estimator = Estimator::new(model.info.clone(), Box::new(backend), padding);
+    eprintln!("sd360: {} ({})", model.info.summary(), model.source.display());
+    eprintln!("sd360: running on {}", estimator.describe());
+    let clouds = CloudOptions { min_range: 0.0, max_range: a.max_range, pole_crop: a.pole_crop };
+    match (&a.top_dir, &a.bottom_dir, &a.out_dir) {
+        (Some(t), Some(b), Some(o)) => directory(a, &mut estimator, &clouds, t, b, o),
+        _ => {
+            let (top, bottom) = (a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap());
+            pair(&mut estimator, a.baseline, &clouds, top, bottom, &single)
+        }
+    }
+}
+
+fn pair(
+    estimator: &mut Estimator,
+    baseline: Option<f64>,
+    clouds: &CloudOptions,
+    top: &Path,
+    bottom: &Path,
+    targets: &Targets,
+) -> Result<()> {
+    let (t, b) = color::read_pair(top, bottom)?;
+    let estimate = estimator
+        .estimate(&t, &b, baseline)
+        .with_context(|| format!("{} + {}", top.display(), bottom.display()))?;
+    write(&estimate, &t, clouds, targets)
+}
+
+fn write(e: &Estimate, top: &color::ColorImage, clouds: &CloudOptions, targets: &Targets) -> Result<()> {
+    if let Some(p) = &targets.depth {
+        maps::write_map(p, &e.depth, MapKind::Depth)?;
+    }
+    if let Some(p) = &targets.disparity {
+        maps::write_map(p, &e.disparity, MapKind::Disparity)?;
+    }
+    if let Some(p) = &targets.preview {
+        preview::write_preview(p, &e.depth, MapKind::Depth)?;
+    }
+    if let Some(p) = &targets.ply {
+        let cloud = pointcloud::from_depth(&e.depth, Some(top), clouds)?;
+        ply::write_ply(p, &cloud, ply::PlyFormat::default())?;
+    }
+    Ok(())
+}
+
+fn is_image(path: &Path) -> bool {
+    let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg"))
+}
+
+fn directory(
+    a: &InferArgs,
+    estimator: &mut Estimator,
+    clouds: &CloudOptions,
+    top_dir: &Path,
+    bottom_dir: &Path,
+    out_dir: &Path,
+) -> Result<()> {
+    let mut tops: Vec<PathBuf> = std::fs::read_dir(top_dir)
+        .with_context(|| format!("{}: cannot list directory", top_dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && is_image(p))
+        .collect();
+    tops.sort();
+    if tops.is_empty() {
+        bail!("{}: no .png or .jpg images", top_dir.display());
+    }
+    std::fs::create_dir_all(out_dir).with_context(|| format!("{}: cannot create", out_dir.display()))?;
+    let ext = a.format.extension();
+    let bar = ProgressBar::new(tops.len() as u64).with_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}")
+            .expect("progress template"),
+    );
+    let mut failed = 0;
+    for top in &tops {
+        let name = top.file_name().expect("listed file has a name");
+        let stem = top.file_stem().expect("listed file has a stem").to_string_lossy();
+        let out = |kind: &str, e: &str| out_dir.join(format!("{stem}.{kind}.{e}"));
+        let wants = |k: OutputKind| a.outputs.contains(&k);
+        let targets = Targets {
+            depth: wants(OutputKind::Depth).then(|| out("depth", ext)),
+            disparity: wants(OutputKind::Disparity).then(|| out("disparity", ext)),
+            preview: wants(OutputKind::Preview).then(|| out("preview", "png")),
+            ply: wants(OutputKind::Ply).then(|| out("cloud", "ply")),
+        };
+        bar.set_message(stem.to_string());
+        let bottom = bottom_dir.join(name);
+        let result = if bottom.is_file() {
+            pair(estimator, a.baseline, clouds, top, &bottom, &targets)
+        } else {
+            Err(anyhow::anyhow!("{}: no bottom image for {}", bottom.display(), top.display()))
+        };
+        if let Err(e) = result {
+            failed += 1;
+            bar.println(format!("sd360: error: {e:#}"));
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let done = tops.len() - failed;
+    eprintln!("sd360: {done} of {} pairs written to {}", tops.len(), out_dir.display());
+    if failed > 0 {
+        bail!("{failed} of {} pairs failed (listed above)", tops.len());
+    }
+    Ok(())
+}

@@ -1,0 +1,137 @@
+//! `sd360 synth`: render a synthetic dataset split (sd360-synth) with a progress bar.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, ValueEnum};
+use indicatif::{ProgressBar, ProgressStyle};
+use sd360_synth::{render_dataset, write_preview, PairStatus, Split, SynthConfig};
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SplitArg {
+    Train,
+    Val,
+    Test,
+}
+
+impl From<SplitArg> for Split {
+    fn from(s: SplitArg) -> Self {
+        match s {
+            SplitArg::Train => Split::Train,
+            SplitArg::Val => Split::Val,
+            SplitArg::Test => Split::Test,
+        }
+    }
+}
+
+/// Render a synthetic top-bottom 360° stereo dataset with exact ground truth.
+///
+/// Writes <OUT>/<SPLIT>/image_up/<n>.png, image_down/<n>.png, disp_up/<n>.npy (float32 degrees),
+/// depth_up/<n>.npy (float32 metres), 0 = invalid, and meta.json. Pair n depends only on the seed,
+/// the split and n: running again skips complete pairs, a larger --count adds pairs.
+#[derive(Debug, Args)]
+#[command(
+    after_help = "Examples:\n  sd360 synth --out data/synth --count 20 --preview synth.png\n  \
+sd360 synth --out data/synth --count 200 --split val --seed 7 --height 256"
+)]
+pub struct SynthArgs {
+    /// Dataset folder; the split's pairs go into <OUT>/<SPLIT>/.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Number of pairs in the split (pairs 0..N; existing complete ones are kept).
+    #[arg(long)]
+    pub count: u64,
+    /// Which split; each has its own scenes for the same seed.
+    #[arg(long, value_enum, default_value_t = SplitArg::Train)]
+    pub split: SplitArg,
+    /// Image height in rows (width is twice it); a multiple of 16.
+    #[arg(long, default_value_t = 512)]
+    pub height: usize,
+    /// Distance between the two cameras, metres.
+    #[arg(long, default_value_t = sd360_core::DEFAULT_BASELINE)]
+    pub baseline: f64,
+    /// Seed of the whole dataset.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Colour anti-aliasing: 1 = pixel centre, 2 = quincunx (5 samples for 2 rays), n ≥ 3 = n x n grid.
+    #[arg(long, default_value_t = 2)]
+    pub samples: u32,
+    /// Largest turn of the rig about the vertical, degrees (0..=180).
+    #[arg(long, default_value_t = 180.0)]
+    pub max_yaw: f64,
+    /// Make the two cameras photometrically identical (no exposure, white-balance, blur or noise
+    /// differences).
+    #[arg(long)]
+    pub no_camera_effects: bool,
+    /// Also write a contact sheet (PNG) of the first pairs: top | bottom | depth.
+    #[arg(long)]
+    pub preview: Option<PathBuf>,
+    /// Pairs on the contact sheet.
+    #[arg(long, default_value_t = 4)]
+    pub preview_pairs: u64,
+}
+
+impl SynthArgs {
+    pub fn config(&self) -> SynthConfig {
+        SynthConfig {
+            height: self.height,
+            baseline: self.baseline,
+            seed: self.seed,
+            split: self.split.into(),
+            samples: self.samples,
+            max_yaw_deg: self.max_yaw,
+            camera_effects: !self.no_camera_effects,
+        }
+    }
+}
+
+pub fn run(args: &SynthArgs) -> Result<()> {
+    let cfg = args.config();
+    cfg.validate()?;
+    if args.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    if let Some(p) = &args.preview {
+        if !p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
+            bail!("{}: a preview is written as .png", p.display());
+        }
+        if args.preview_pairs == 0 {
+            bail!("--preview-pairs must be at least 1");
+        }
+    }
+    let split_dir = args.out.join(cfg.split.name());
+    let bar = ProgressBar::new(args.count).with_style(
+        ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}",
+        )
+        .expect("progress template"),
+    );
+    let start = Instant::now();
+    let summary = render_dataset(&cfg, &args.out, args.count, &|status| {
+        if let PairStatus::Skipped(_) = status {
+            bar.set_message("(skipping pairs already on disk)");
+        }
+        bar.inc(1);
+    })
+    .with_context(|| format!("rendering into {}", split_dir.display()))?;
+    bar.finish_and_clear();
+    let secs = start.elapsed().as_secs_f64();
+    let per_pair = if summary.rendered > 0 {
+        format!(", {:.2} s per pair", secs / summary.rendered as f64)
+    } else {
+        String::new()
+    };
+    eprintln!(
+        "sd360 synth: {} rendered, {} already there, in {}{per_pair}",
+        summary.rendered,
+        summary.skipped,
+        split_dir.display()
+    );
+    if let Some(p) = &args.preview {
+        let n = args.preview_pairs.min(args.count);
+        write_preview(&cfg, n, p)
+            .with_context(|| format!("writing the preview {}", p.display()))?;
+        eprintln!("sd360 synth: contact sheet of {n} pairs in {}", p.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,122 @@
+//! The CPU backend: tract runs the exported ONNX graph, its matrix products spread over threads.
+
+use super::{Backend, NetworkOutput};
+use crate::error::{Error, Result};
+use crate::model::Model;
+use crate::preprocess::NetworkInput;
+use std::sync::Arc;
+use tract_linalg::multithread::Executor;
+use tract_onnx::prelude::*;
+
+/// The tract release this backend is built against (pinned in Cargo.toml).
+const TRACT_VERSION: &str = "0.23.10";
+
+pub struct TractBackend {
+    plan: Arc<TypedRunnableModel>,
+    threads: usize,
+    /// Graph input order, as indices into [top, bottom, polar].
+    order: [usize; 3],
+    outputs: [usize; 2],
+    height: usize,
+    width: usize,
+}
+
+impl TractBackend {
+    /// Optimises the graph for the model's fixed input size. `threads` = 0 means one per core.
+    pub fn new(model: &Model, threads: usize) -> Result<Self> {
+        let fail = |what: &str, e: TractError| Error::data(&model.source, format!("{what}: {e:#}"));
+        let threads = if threads == 0 {
+            std::thread::available_parallelism().map_or(1, |n| n.get())
+        } else {
+            threads
+        };
+        let (h, w) = (model.info.input_height, model.info.input_width);
+        let mut graph = tract_onnx::onnx()
+            .model_for_proto_model(&model.proto)
+            .map_err(|e| fail("cannot load the ONNX graph", e))?;
+        let names: Vec<String> = graph
+            .input_outlets()
+            .map_err(|e| fail("graph inputs", e))?
+            .iter()
+            .map(|o| graph.node(o.node).name.clone())
+            .collect();
+        let order = index_of(&names, &["top", "bottom", "polar"])
+            .map_err(|m| Error::data(&model.source, format!("graph inputs {names:?}: {m}")))?;
+        for (slot, &which) in order.iter().enumerate() {
+            let channels = if which == 2 { 1 } else { 3 };
+            graph = graph
+                .with_input_fact(slot, f32::fact([1, channels, h, w]).into())
+                .map_err(|e| fail("input shape", e))?;
+        }
+        let out_names: Vec<String> = graph
+            .output_outlets()
+            .map_err(|e| fail("graph outputs", e))?
+            .iter()
+            .map(|o| graph.outlet_label(*o).map(str::to_owned).unwrap_or_else(|| graph.node(o.node).name.clone()))
+            .collect();
+        let outputs = index_of(&out_names, &["disparity", "cost"])
+            .map_err(|m| Error::data(&model.source, format!("graph outputs {out_names:?}: {m}")))?;
+        let outputs = [
+            outputs.iter().position(|&k| k == 0).unwrap(),
+            outputs.iter().position(|&k| k == 1).unwrap(),
+        ];
+        let options = RunOptions {
+            executor: (threads > 1).then(|| Executor::multithread(threads)),
+            ..Default::default()
+        };
+        let plan = graph
+            .into_optimized()
+            .map_err(|e| fail("cannot optimise the graph", e))?
+            .into_runnable_with_options(&options)
+            .map_err(|e| fail("cannot plan the graph", e))?;
+        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w })
+    }
+}
+
+/// For each of `names` (in graph order), its index among `wanted`; every wanted name must appear.
+fn index_of(names: &[String], wanted: &[&str]) -> std::result::Result<Vec<usize>, String> {
+    let idx: Vec<usize> = names
+        .iter()
+        .map(|n| wanted.iter().position(|w| w == n).ok_or_else(|| format!("unexpected {n:?}")))
+        .collect::<std::result::Result<_, _>>()?;
+    let mut sorted = idx.clone();
+    sorted.sort_unstable();
+    if sorted != (0..wanted.len()).collect::<Vec<_>>() {
+        return Err(format!("expected exactly {wanted:?}"));
+    }
+    Ok(idx)
+}
+
+impl Backend for TractBackend {
+    fn describe(&self) -> String {
+        format!("tract {TRACT_VERSION} on the CPU, {} threads", self.threads)
+    }
+
+    fn run(&mut self, input: &NetworkInput) -> Result<NetworkOutput> {
+        if (input.height, input.width) != (self.height, self.width) {
+            return Err(Error::Invalid(format!(
+                "network input is {}x{}, the graph takes {}x{}",
+                input.width, input.height, self.width, self.height
+            )));
+        }
+        let (h, w) = (self.height, self.width);
+        let tensor = |data: &[f32], c: usize| {
+            tract_ndarray::Array4::from_shape_vec((1, c, h, w), data.to_vec())
+                .map(|a| a.into_tensor().into_tvalue())
+                .map_err(|e| Error::Invalid(format!("input tensor: {e}")))
+        };
+        let by_role = [tensor(&input.top, 3)?, tensor(&input.bottom, 3)?, tensor(&input.polar, 1)?];
+        let inputs: TVec<TValue> = self.order.iter().map(|&k| by_role[k].clone()).collect();
+        let out = self
+            .plan
+            .run(inputs)
+            .map_err(|e| Error::Invalid(format!("tract failed to run the model: {e:#}")))?;
+        let take = |i: usize| -> Result<Vec<f32>> {
+            let view = out[i]
+                .to_plain_array_view::<f32>()
+                .map_err(|e| Error::Invalid(format!("model output {i}: {e}")))?;
+            Ok(view.iter().copied().collect())
+        };
+        Ok(NetworkOutput { disparity: take(self.outputs[0])?, cost: take(self.outputs[1])? })
+    }
+}

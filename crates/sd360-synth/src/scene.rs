@@ -1,0 +1,148 @@
+//! A scene: the architecture, the objects in it, their materials and the lights; and the queries the
+//! renderer makes of it (nearest hit, is a segment blocked).
+
+use crate::primitives::{Ray, Shape};
+use crate::shell::Shell;
+use crate::textures::Material;
+use glam::{DVec2, DVec3, Vec3};
+
+#[derive(Debug, Clone, Copy)]
+pub struct Object {
+    pub shape: Shape,
+    pub material: u16,
+}
+
+/// A light: a small disc or panel, sampled at four fixed points and its centre. Each colour sample
+/// is lit by one of them, chosen by the sample's place in a fixed pattern, so neighbouring samples
+/// give a soft shadow edge that is the same in both cameras (no random light sampling, hence no
+/// noise that differs between them).
+#[derive(Debug, Clone, Copy)]
+pub struct Light {
+    pub points: [DVec3; 4],
+    /// Radiant intensity, linear RGB; irradiance falls off with the square of the distance.
+    pub intensity: Vec3,
+}
+
+/// Index of the centre in [`Light::sample_point`].
+pub const LIGHT_CENTRE: usize = 4;
+
+impl Light {
+    /// Sample point `k` (0..4), or the centre for [`LIGHT_CENTRE`].
+    #[inline]
+    pub fn sample_point(&self, k: usize) -> DVec3 {
+        if k < 4 {
+            self.points[k]
+        } else {
+            (self.points[0] + self.points[1] + self.points[2] + self.points[3]) * 0.25
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub shell: Shell,
+    pub objects: Vec<Object>,
+    pub materials: Vec<Material>,
+    pub lights: Vec<Light>,
+    /// Light that arrives from everywhere (inter-reflections, not traced), linear RGB.
+    pub ambient: Vec3,
+}
+
+/// The nearest surface along a ray.
+#[derive(Debug, Clone, Copy)]
+pub struct Hit {
+    pub t: f64,
+    pub point: DVec3,
+    /// Unit normal facing the free space (toward the ray's origin side).
+    pub normal: DVec3,
+    pub uv: DVec2,
+    pub material: u16,
+    /// Identifies the face hit (object or shell), to tell a depth edge from a texture edge.
+    pub surface: u32,
+}
+
+/// Marks shell surfaces in [`Hit::surface`].
+pub const SHELL_SURFACE: u32 = 1 << 31;
+
+impl Scene {
+    /// Bounding spheres of the objects, several per object, tagged with the object's index, for
+    /// [`crate::bins::DirBins`].
+    pub fn bounds(&self) -> Vec<(DVec3, f64, u32)> {
+        self.objects
+            .iter()
+            .enumerate()
+            .flat_map(|(i, o)| {
+                o.shape
+                    .bounding_spheres()
+                    .into_iter()
+                    .map(move |(c, r)| (c, r, i as u32))
+            })
+            .collect()
+    }
+
+    /// Nearest hit among the shell and the listed objects.
+    pub fn trace_with(&self, ray: &Ray, candidates: &[u32]) -> Option<Hit> {
+        let wall = self.shell.exit(ray)?;
+        let mut best_t = wall.t;
+        let mut best = None;
+        for &i in candidates {
+            let o = &self.objects[i as usize];
+            if let Some(h) = o.shape.intersect(ray, 1e-9, best_t) {
+                best_t = h.t;
+                best = Some((i, h));
+            }
+        }
+        Some(match best {
+            Some((i, h)) => Hit {
+                t: h.t,
+                point: ray.at(h.t),
+                normal: h.normal,
+                uv: h.uv,
+                material: self.objects[i as usize].material,
+                surface: (i << 3) | h.face as u32,
+            },
+            None => {
+                let p = ray.at(wall.t);
+                Hit {
+                    t: wall.t,
+                    point: p,
+                    normal: wall.normal(),
+                    uv: wall.uv(p),
+                    material: self.shell.spaces[wall.space].materials[wall.face],
+                    surface: SHELL_SURFACE | ((wall.space as u32) << 3) | wall.face as u32,
+                }
+            }
+        })
+    }
+
+    /// Nearest hit, testing every object (no acceleration: for checks and tests).
+    pub fn trace(&self, ray: &Ray) -> Option<Hit> {
+        let all: Vec<u32> = (0..self.objects.len() as u32).collect();
+        self.trace_with(ray, &all)
+    }
+
+    /// Whether anything among the shell and the listed objects lies strictly between `from` (a point
+    /// in free space, such as a light) and the point `dist` away along unit `dir`.
+    pub fn blocked(&self, from: DVec3, dir: DVec3, dist: f64, candidates: &[u32]) -> bool {
+        let ray = Ray { origin: from, dir };
+        // Relative slack: the far end lies on a surface, which must not shadow itself.
+        let t_max = dist * (1.0 - 1e-7) - 1e-7;
+        // Both ends in one (convex) space: no wall can be in between. Otherwise walls are the
+        // likely blocker (a light in the next room), so they are tested before the objects.
+        let to = ray.at(dist);
+        let same_space = self
+            .shell
+            .spaces
+            .iter()
+            .any(|s| s.contains(from, 0.0) && s.contains(to, -1e-6));
+        if !same_space && self.shell.exit(&ray).is_none_or(|w| w.t < t_max) {
+            return true;
+        }
+        candidates.iter().any(|&i| {
+            self.objects[i as usize]
+                .shape
+                .intersect(&ray, 1e-9, t_max)
+                .is_some()
+        })
+    }
+}

@@ -1,0 +1,77 @@
+//! One random scene and rig from one seed: floor plan, rig position, furniture, lights, ambient.
+
+use crate::furniture::Placer;
+use crate::layout::generate_shell;
+use crate::rig::{place_rig, Rig};
+use crate::rng::{stream, uniform};
+use crate::scene::{Light, Scene};
+use glam::{DVec3, Vec3};
+
+/// How far the rig keeps from the walls of the space it stands in, metres. Closer, one wall fills
+/// half the panorama, which real captures avoid.
+const WALL_MARGIN: f64 = 0.6;
+
+/// Scene and rig of a pair. `max_yaw` (radians) bounds the rig's turn about the vertical.
+pub fn generate(pair_seed: u64, baseline: f64, max_yaw: f64) -> (Scene, Rig) {
+    let mut rng = stream(pair_seed, 1);
+    let mut materials = Vec::new();
+    let shell = generate_shell(&mut rng, &mut materials);
+    let rig = place_rig(&mut rng, &shell, baseline, WALL_MARGIN, max_yaw);
+    let (objects, mut lights) = {
+        let mut placer = Placer::new(&mut rng, &shell, rig, &mut materials);
+        placer.furnish();
+        (placer.objects, placer.lights)
+    };
+    if lights.is_empty() {
+        // Every space refused a fixture (tiny spaces): hang one above the rig.
+        let p = rig.top() + DVec3::Z * 0.3;
+        lights.push(Light {
+            points: [p; 4],
+            intensity: Vec3::splat(4.0),
+        });
+    }
+    // Ambient as a share of a typical light's irradiance across a room: from moody to flat.
+    let room_height = shell.spaces[0].size().z;
+    let typical = lights
+        .iter()
+        .map(|l| l.intensity / (room_height * room_height) as f32)
+        .fold(Vec3::ZERO, |a, b| a + b)
+        / lights.len() as f32;
+    let ambient = typical * uniform(&mut rng, 0.05, 0.45) as f32;
+    (
+        Scene {
+            shell,
+            objects,
+            materials,
+            lights,
+            ambient,
+        },
+        rig,
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rig::RIG_CLEARANCE;
+
+    #[test]
+    fn scenes_are_furnished_lit_and_keep_clear_of_the_rig() {
+        let mut objects = 0;
+        for seed in 0..60u64 {
+            let (scene, rig) = generate(seed * 7919, 0.2, std::f64::consts::PI);
+            assert!(!scene.lights.is_empty() && scene.lights.len() <= crate::furniture::MAX_LIGHTS);
+            assert!(scene.shell.contains(rig.bottom, 0.1) && scene.shell.contains(rig.top(), 0.1));
+            let h = rig.bottom.z - scene.shell.spaces[0].min.z;
+            assert!((0.8..=1.8).contains(&h), "bottom camera at {h} m");
+            for o in &scene.objects {
+                assert!(rig.clear_of(&o.shape, RIG_CLEARANCE * 0.999));
+            }
+            objects += scene.objects.len();
+        }
+        assert!(
+            objects > 60 * 10,
+            "scenes too empty: {objects} objects in 60"
+        );
+    }
+}

@@ -1,0 +1,199 @@
+"""Command line: python -m sd360_torch {train,export,convert,fixtures,eval} --help."""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import sys
+import typing
+
+import torch
+
+from .config import DEFAULT_BASELINE_M, DEFAULT_WRAP_PAD
+from .preprocess import PREPROCESS_MODES
+
+TRAIN_HELP = {
+    "data": "dataset root holding <split>/image_up, image_down, disp_up",
+    "out": "run directory (checkpoints, metrics.jsonl); an existing one is resumed",
+    "val_split": "validation split ('' to skip validation)",
+    "dataset_name": "label recorded in the provenance (default: the data folder's name)",
+    "height": "model rows; images are resized to it (default: the data's height)",
+    "width_div": "divide every channel width by this (1 = the paper's model)",
+    "max_blocks": "at most this many residual blocks per layer (default: the paper's)",
+    "preprocess": f"colour convention, one of {PREPROCESS_MODES}",
+    "lr_decay_epoch": "first epoch (0-based) at --lr-decayed",
+    "lcv_freeze_epochs": "epochs the LCV filter stays at its initial value",
+    "crop_width": "columns of the random full-height training crops (0: full width)",
+    "workers": "data loader processes",
+    "bf16": "bfloat16 autocast (CPU with AMX, or CUDA); regression stays fp32",
+    "device": "auto, cpu or cuda",
+    "train_limit": "use only the first N training samples",
+    "val_limit": "validate on the first N validation images only",
+    "val_every_steps": "validate every K optimiser steps (0: after each epoch)",
+    "val_wrap_pad": "circular padding columns per side for full-image validation",
+    "best_metric": "validation metric that selects best.pt (lower is better)",
+    "max_steps": "stop (with a checkpoint) after this many steps of this invocation",
+    "time_budget": "stop (with a checkpoint) before this many seconds have passed",
+    "init_weights": "start from this weights file (e.g. SF3D fine-tuning from MP3D)",
+    "baseline": "camera baseline in metres for the depth metrics",
+    "sync_bn": "SyncBatchNorm across DistributedDataParallel ranks",
+    "augment": "colour jitter, horizontal flips and circular rolls",
+    "progress": "tqdm progress bars",
+}
+
+
+def _add_dataclass_arguments(parser: argparse.ArgumentParser, cls) -> None:
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        flag = "--" + f.name.replace("_", "-")
+        hint = hints[f.name]
+        help_ = TRAIN_HELP.get(f.name, "")
+        required = f.default is dataclasses.MISSING
+        if hint is bool:
+            if f.default:
+                parser.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name,
+                                    action="store_false", help=f"disable: {help_}")
+            else:
+                parser.add_argument(flag, action="store_true", help=help_)
+            continue
+        base = next((t for t in typing.get_args(hint) if t is not type(None)), hint)
+        parser.add_argument(flag, type=base, required=required,
+                            default=None if required else f.default,
+                            help=f"{help_} (default: {f.default})" if not required else help_)
+
+
+def _cmd_train(args) -> None:
+    from .train import TrainConfig, main
+
+    fields = {f.name for f in dataclasses.fields(TrainConfig)}
+    cfg = TrainConfig(**{k: v for k, v in vars(args).items() if k in fields})
+    if cfg.crop_width == 0:
+        cfg.crop_width = None
+    if cfg.val_split == "":
+        cfg.val_split = None
+    summary = main(cfg)
+    if os.environ.get("RANK", "0") == "0":
+        print(json.dumps(summary))
+
+
+def _cmd_export(args) -> None:
+    from .export import export_weights
+
+    result = export_weights(args.weights, args.out, height=args.height, width=args.width,
+                            wrap_pad=args.wrap_pad, preprocess=args.preprocess,
+                            dynamic_batch=args.dynamic_batch, verify=not args.no_verify)
+    _report_export(result)
+
+
+def _report_export(result: dict) -> None:
+    print(f"wrote {result['path']} (input {result['input_hw'][0]}x{result['input_hw'][1]})")
+    for k, v in result.get("parity", {}).items():
+        print(f"  onnxruntime vs PyTorch {k}: {v:.3g}")
+
+
+def _cmd_convert(args) -> None:
+    from .convert_reference import ConversionError, convert_checkpoint
+    from .export import export_weights
+
+    weights_out = args.weights_out or str(args.out).removesuffix(".onnx") + ".pt"
+    try:
+        convert_checkpoint(args.checkpoint, weights_out, args.preprocess, args.dataset)
+    except ConversionError as e:
+        sys.exit(f"error: {e}")
+    print(f"wrote {weights_out}")
+    if args.out:
+        _report_export(export_weights(weights_out, args.out, height=args.height, width=args.width,
+                                      wrap_pad=args.wrap_pad, verify=not args.no_verify))
+
+
+def _cmd_fixtures(args) -> None:
+    from .fixtures import make_fixtures
+
+    print(json.dumps(make_fixtures(args.out, args.seed), indent=2))
+
+
+def _cmd_eval(args) -> None:
+    from .checkpoint import load_weights
+    from .data import StereoPairs
+    from .evaluate import evaluate
+
+    model, record = load_weights(args.weights)
+    device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else
+                          ("cpu" if args.device == "auto" else args.device))
+    model.to(device)
+    data = StereoPairs(args.data, args.split, record["preprocess"], model.cfg.height, limit=args.limit)
+    metrics = evaluate(model, data, device, args.wrap_pad, args.bf16, args.baseline or record["baseline"])
+    text = json.dumps({"weights": args.weights, "split": args.split, **metrics}, indent=2)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text + "\n")
+    print(text)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .train import TrainConfig
+
+    p = argparse.ArgumentParser(prog="python -m sd360_torch", description=__doc__)
+    p.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    t = sub.add_parser("train", help="train (resumes an existing --out)")
+    _add_dataclass_arguments(t, TrainConfig)
+    t.set_defaults(func=_cmd_train)
+
+    def size_args(q):
+        q.add_argument("--height", type=int, help="export rows (default: the trained height)")
+        q.add_argument("--width", type=int,
+                       help="export columns (default: trained width + 2 * --wrap-pad)")
+        q.add_argument("--wrap-pad", type=int, default=DEFAULT_WRAP_PAD,
+                       help="circular padding columns per side the runtime adds (recorded in metadata)")
+        q.add_argument("--no-verify", action="store_true", help="skip the onnxruntime comparison")
+
+    e = sub.add_parser("export", help="weights file -> ONNX (opset 17) with metadata")
+    e.add_argument("--weights", required=True, help="best.pt, last.pt or a converted weights file")
+    e.add_argument("--out", required=True, help="output .onnx")
+    e.add_argument("--preprocess", choices=PREPROCESS_MODES, help="override the recorded mode")
+    e.add_argument("--dynamic-batch", action="store_true", help="symbolic batch dimension")
+    size_args(e)
+    e.set_defaults(func=_cmd_export)
+
+    c = sub.add_parser("convert", help="reference checkpoint.tar -> weights file (+ ONNX)")
+    c.add_argument("checkpoint", help="the reference implementation's checkpoint.tar")
+    c.add_argument("--out", help="output .onnx (omit to write only the weights file)")
+    c.add_argument("--weights-out", help="weights file (default: --out with .pt)")
+    c.add_argument("--preprocess", choices=("reference", "reference_gray"), default="reference",
+                   help="reference for its MP3D/SF3D weights, reference_gray for the real-world ones")
+    c.add_argument("--dataset", help="provenance label, e.g. MP3D")
+    size_args(c)
+    c.set_defaults(func=_cmd_convert)
+
+    f = sub.add_parser("fixtures", help="write the golden fixtures for the Rust backends")
+    f.add_argument("--out", default="tests/fixtures")
+    f.add_argument("--seed", type=int, default=0)
+    f.set_defaults(func=_cmd_fixtures)
+
+    v = sub.add_parser("eval", help="paper metrics of a weights file on a dataset split")
+    v.add_argument("--weights", required=True)
+    v.add_argument("--data", required=True)
+    v.add_argument("--split", default="test")
+    v.add_argument("--wrap-pad", type=int, default=DEFAULT_WRAP_PAD)
+    v.add_argument("--bf16", action="store_true")
+    v.add_argument("--limit", type=int)
+    v.add_argument("--baseline", type=float, help=f"metres (default: recorded, else {DEFAULT_BASELINE_M})")
+    v.add_argument("--device", default="auto")
+    v.add_argument("--json", help="also write the metrics here")
+    v.set_defaults(func=_cmd_eval)
+    return p
+
+
+def main(argv: list[str] | None = None) -> None:
+    args = build_parser().parse_args(argv)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()

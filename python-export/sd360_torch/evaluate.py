@@ -1,0 +1,50 @@
+"""Full-image evaluation with the paper's metrics, as the trainer's validation and `eval` run it."""
+
+from __future__ import annotations
+
+import contextlib
+
+import torch
+from tqdm import tqdm
+
+from .config import DEFAULT_BASELINE_M, MAX_DISP
+from .metrics import MetricAverager, image_metrics
+from .model import SD360Net
+from .preprocess import crop_wrap, wrap_pad
+
+
+def autocast_context(device: torch.device, bf16: bool):
+    if not bf16:
+        return contextlib.nullcontext()
+    return torch.autocast(device_type=device.type, dtype=torch.bfloat16)
+
+
+@torch.no_grad()
+def predict(model: SD360Net, top: torch.Tensor, bottom: torch.Tensor, polar: torch.Tensor,
+            pad: int = 0, bf16: bool = False) -> torch.Tensor:
+    """Disparity [N, H, W] of a full panorama, run with `pad` columns of circular padding."""
+    w = top.shape[-1] + 2 * pad
+    if w % 16:
+        raise ValueError(f"width {top.shape[-1]} + 2*{pad} wrap padding is not a multiple of 16")
+    was_training = model.training
+    model.eval()
+    try:
+        with autocast_context(top.device, bf16):
+            disp = model(wrap_pad(top, pad), wrap_pad(bottom, pad), wrap_pad(polar, pad))
+    finally:
+        model.train(was_training)
+    return crop_wrap(disp.float(), pad)
+
+
+def evaluate(model: SD360Net, dataset, device: torch.device, pad: int = 0, bf16: bool = False,
+             baseline: float = DEFAULT_BASELINE_M, limit: int | None = None,
+             progress: bool = True) -> dict[str, float]:
+    """Mean per-image metrics over (up to `limit` samples of) a dataset of full images."""
+    averager = MetricAverager()
+    n = len(dataset) if limit is None else min(limit, len(dataset))
+    for i in tqdm(range(n), desc="validate", disable=not progress, leave=False):
+        s = dataset[i]
+        disp = predict(model, s["top"][None].to(device), s["bottom"][None].to(device),
+                       s["polar"][None].to(device), pad, bf16)
+        averager.add(image_metrics(disp[0].cpu().numpy(), s["disparity"].numpy(), baseline, MAX_DISP))
+    return averager.result()

@@ -1,0 +1,31 @@
+"""Training loss: weighted smooth L1 on the three predictions over valid ground truth."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+import torch.nn.functional as F
+
+from .config import MAX_DISP
+
+LOSS_WEIGHTS = (0.5, 0.7, 1.0)
+
+
+def valid_mask(gt: torch.Tensor, max_disp: float = MAX_DISP) -> torch.Tensor:
+    """0 marks missing ground truth; disparities at or beyond the last bin cannot be regressed."""
+    return (gt > 0) & (gt < max_disp)
+
+
+def disparity_loss(preds: Sequence[torch.Tensor], gt: torch.Tensor, max_disp: float = MAX_DISP,
+                   weights: Sequence[float] = LOSS_WEIGHTS) -> torch.Tensor:
+    """Σ w_i · mean smooth-L1 (beta 1, degrees) of pred_i over pixels with 0 < gt < max_disp."""
+    if len(preds) != len(weights):
+        raise ValueError(f"{len(preds)} predictions but {len(weights)} loss weights")
+    mask = valid_mask(gt, max_disp)
+    if not mask.any():
+        # Keep the graph connected so that every DDP rank runs the same backward.
+        return sum(p.sum() * 0.0 for p in preds)
+    target = gt[mask]
+    return sum(w * F.smooth_l1_loss(p[mask].float(), target, beta=1.0)
+               for w, p in zip(weights, preds))

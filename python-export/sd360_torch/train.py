@@ -1,0 +1,384 @@
+"""The trainer: SPEC section 3's recipe with resumable, bounded, optionally distributed runs.
+
+One run directory holds `last.pt` (the resumable checkpoint), `best.pt` (weights of the best
+validation so far), `metrics.jsonl` (one JSON object per log event) and `train_config.json`.
+Running the same command again resumes from `last.pt`; if only `best.pt` is left, training goes
+on from its weights and progress with a fresh optimiser. `--max-steps` and `--time-budget` make a
+run stop cleanly (checkpoint written) so that it can be continued by a later session.
+
+Epochs count from 0: epoch e uses lr 1e-3 while e < lr_decay_epoch and 1e-4 after, and the LCV
+filter is learned from epoch lcv_freeze_epochs on (so it is frozen for exactly that many epochs;
+the reference's 1-based loop learned it from its epoch 50, i.e. after 49).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import random
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
+from torch.utils.data import DataLoader
+from tqdm import tqdm
+
+from .checkpoint import WEIGHTS_FORMAT, atomic_save, weights_record
+from .config import DEFAULT_BASELINE_M, DEFAULT_WRAP_PAD, MAX_DISP, ModelConfig
+from .data import Augment, EpochSampler, StereoPairs, collate
+from .evaluate import autocast_context, evaluate
+from .loss import disparity_loss
+from .model import SD360Net
+from .metrics import METRIC_NAMES
+
+
+@dataclass
+class TrainConfig:
+    data: str
+    out: str
+    train_split: str = "train"
+    val_split: str | None = "val"
+    dataset_name: str | None = None  # provenance label; defaults to the data folder's name
+    height: int | None = None  # model rows; None: the data's
+    width_div: int = 1
+    max_blocks: int | None = None
+    preprocess: str = "ours"
+    epochs: int = 500
+    lr: float = 1e-3
+    lr_decayed: float = 1e-4
+    lr_decay_epoch: int = 400
+    lcv_freeze_epochs: int = 50
+    batch_size: int = 8
+    crop_width: int | None = 256
+    augment: bool = True
+    workers: int = 2
+    seed: int = 1
+    bf16: bool = False
+    device: str = "auto"
+    train_limit: int | None = None
+    val_limit: int | None = None
+    val_every_steps: int = 0  # 0: after every epoch
+    val_wrap_pad: int = DEFAULT_WRAP_PAD
+    best_metric: str = "depth_rmse"
+    checkpoint_every_steps: int = 100
+    log_every_steps: int = 10
+    max_steps: int | None = None  # optimiser steps in this invocation
+    time_budget: float | None = None  # seconds of this invocation
+    init_weights: str | None = None
+    baseline: float = DEFAULT_BASELINE_M
+    sync_bn: bool = False
+    progress: bool = True
+
+
+def seed_everything(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed)
+    torch.manual_seed(seed)
+
+
+def rng_state() -> dict:
+    state = {"python": random.getstate(), "numpy": np.random.get_state(), "torch": torch.get_rng_state()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def set_rng_state(state: dict) -> None:
+    random.setstate(state["python"])
+    np.random.set_state(state["numpy"])
+    torch.set_rng_state(state["torch"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig):
+        self.cfg = cfg
+        self.out = Path(cfg.out)
+        self._init_distributed()
+        self.main = self.rank == 0
+        seed_everything(cfg.seed)
+
+        augment = Augment() if cfg.augment else Augment.none()
+        self.train_set = StereoPairs(cfg.data, cfg.train_split, cfg.preprocess, cfg.height,
+                                     cfg.crop_width, augment, cfg.seed, cfg.train_limit)
+        sample = StereoPairs(cfg.data, cfg.train_split, cfg.preprocess, cfg.height, limit=1)[0]
+        self.trained_hw = tuple(sample["disparity"].shape)
+        self.val_set = None
+        if cfg.val_split:
+            self.val_set = StereoPairs(cfg.data, cfg.val_split, cfg.preprocess, self.trained_hw[0],
+                                       None, Augment.none(), cfg.seed, cfg.val_limit)
+        self.sampler = EpochSampler(len(self.train_set), cfg.seed, True, self.rank, self.world)
+
+        self.model = SD360Net(ModelConfig.scaled(cfg.width_div, cfg.max_blocks, self.trained_hw[0]))
+        self.model.to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
+        self.epoch = 0
+        self.step_in_epoch = 0  # batches of this epoch already done
+        self.global_step = 0
+        self.samples_seen = 0
+        self.best = {"metric": cfg.best_metric, "value": None, "epoch": None, "step": None, "metrics": None}
+        self.last_val: dict | None = None
+        self.resumed_from = self._resume()
+
+        self.net = self.model
+        if self.world > 1:
+            if cfg.sync_bn:
+                self.net = torch.nn.SyncBatchNorm.convert_sync_batchnorm(self.net)
+            self.net = DistributedDataParallel(
+                self.net, device_ids=[self.device.index] if self.device.type == "cuda" else None)
+        self._stop_signal = False
+
+    # -- setup ------------------------------------------------------------------------------
+
+    def _init_distributed(self) -> None:
+        self.world = int(os.environ.get("WORLD_SIZE", "1"))
+        self.rank = int(os.environ.get("RANK", "0"))
+        local = int(os.environ.get("LOCAL_RANK", "0"))
+        want_cuda = self.cfg.device in ("auto", "cuda") and torch.cuda.is_available()
+        if self.cfg.device == "cuda" and not torch.cuda.is_available():
+            raise RuntimeError("--device cuda but CUDA is not available")
+        if want_cuda:
+            self.device = torch.device("cuda", local)
+            torch.cuda.set_device(self.device)
+        else:
+            self.device = torch.device("cpu")
+        if self.world > 1 and not dist.is_initialized():
+            dist.init_process_group("nccl" if want_cuda else "gloo")
+
+    def _resume(self) -> str | None:
+        last, best = self.out / "last.pt", self.out / "best.pt"
+        if last.exists():
+            ck = torch.load(last, map_location="cpu", weights_only=False)
+            self._load_model_state(ck["weights"])
+            self.optimizer.load_state_dict(ck["optimizer"])
+            for k in ("epoch", "step_in_epoch", "global_step", "samples_seen", "best", "last_val"):
+                setattr(self, k, ck[k])
+            set_rng_state(ck["rng"])
+            return str(last)
+        if best.exists():
+            record = torch.load(best, map_location="cpu", weights_only=False)
+            self._load_model_state(record)
+            p = record.get("provenance", {})
+            # best.pt is written right after a validation, whose point in training it records.
+            self.epoch, self.step_in_epoch = p.get("epoch", 0), p.get("step_in_epoch", 0)
+            self.global_step, self.samples_seen = p.get("global_step", 0), p.get("samples_seen", 0)
+            self.best = p.get("best", self.best)
+            return str(best)
+        if self.cfg.init_weights:
+            self._load_model_state(torch.load(self.cfg.init_weights, map_location="cpu", weights_only=False))
+            return self.cfg.init_weights
+        return None
+
+    def _load_model_state(self, record: dict) -> None:
+        if "weights" in record:
+            record = record["weights"]
+        if record.get("format") != WEIGHTS_FORMAT:
+            raise ValueError("not an sd360 weights file (convert reference checkpoints first)")
+        saved = ModelConfig.from_dict(record["config"])
+        if saved != self.model.cfg:
+            raise ValueError(f"weights are for {saved}, this run builds {self.model.cfg}")
+        self.model.load_state_dict(record["model"])
+
+    # -- schedule ---------------------------------------------------------------------------
+
+    def lr_at(self, epoch: int) -> float:
+        return self.cfg.lr if epoch < self.cfg.lr_decay_epoch else self.cfg.lr_decayed
+
+    def lcv_trainable(self, epoch: int) -> bool:
+        return epoch >= self.cfg.lcv_freeze_epochs
+
+    # -- one step ---------------------------------------------------------------------------
+
+    def train_step(self, batch: dict, epoch: int) -> float:
+        """One optimiser step; the LCV filter is held fixed while its epoch is frozen."""
+        self.net.train()
+        for g in self.optimizer.param_groups:
+            g["lr"] = self.lr_at(epoch)
+        top, bottom, polar, gt = (batch[k].to(self.device, non_blocking=True)
+                                  for k in ("top", "bottom", "polar", "disparity"))
+        self.optimizer.zero_grad(set_to_none=True)
+        with autocast_context(self.device, self.cfg.bf16):
+            preds = self.net(top, bottom, polar)
+        loss = disparity_loss(preds, gt, MAX_DISP)
+        loss.backward()
+        if not self.lcv_trainable(epoch):
+            # Dropping the gradient (rather than toggling requires_grad) keeps DDP's set of
+            # reduced parameters fixed; Adam skips a parameter without a gradient entirely.
+            self.model.lcv.weight.grad = None
+        self.optimizer.step()
+        self.global_step += 1
+        self.samples_seen += top.shape[0] * self.world
+        return float(loss.detach())
+
+    # -- bookkeeping ------------------------------------------------------------------------
+
+    def log(self, event: dict) -> None:
+        if not self.main:
+            return
+        self.out.mkdir(parents=True, exist_ok=True)
+        event = {"time": time.time(), "epoch": self.epoch, "global_step": self.global_step,
+                 "samples_seen": self.samples_seen, **event}
+        with open(self.out / "metrics.jsonl", "a") as f:
+            f.write(json.dumps(event) + "\n")
+
+    def provenance(self) -> dict:
+        c = self.cfg
+        return {
+            "dataset": c.dataset_name or Path(c.data).resolve().name,
+            "train_split": c.train_split,
+            "train_samples": len(self.train_set),
+            "epoch": self.epoch,
+            "step_in_epoch": self.step_in_epoch,
+            "epochs_completed": self.epoch + self.step_in_epoch * c.batch_size * self.world / max(1, len(self.train_set)),
+            "global_step": self.global_step,
+            "samples_seen": self.samples_seen,
+            "batch_size": c.batch_size * self.world,
+            "crop_width": c.crop_width,
+            "bf16": c.bf16,
+            "lcv_kernel": [float(v) for v in self.model.lcv.weight.detach().flatten()],
+            "val_metrics": self.last_val,
+            "best": self.best,
+            "torch": torch.__version__,
+            "seed": c.seed,
+        }
+
+    def weights(self) -> dict:
+        return weights_record(self.model, self.cfg.preprocess, self.trained_hw, self.cfg.baseline,
+                              self.provenance())
+
+    def save_checkpoint(self) -> None:
+        if not self.main:
+            return
+        atomic_save({
+            "weights": self.weights(),
+            "optimizer": self.optimizer.state_dict(),
+            "epoch": self.epoch,
+            "step_in_epoch": self.step_in_epoch,
+            "global_step": self.global_step,
+            "samples_seen": self.samples_seen,
+            "best": self.best,
+            "last_val": self.last_val,
+            "rng": rng_state(),
+            "train_config": dataclasses.asdict(self.cfg),
+        }, self.out / "last.pt")
+
+    def validate(self) -> dict | None:
+        if self.val_set is None:
+            return None
+        metrics = None
+        if self.main:
+            t0 = time.time()
+            metrics = evaluate(self.model, self.val_set, self.device, self.cfg.val_wrap_pad,
+                               self.cfg.bf16, self.cfg.baseline, progress=self.cfg.progress)
+            self.last_val = metrics
+            self.log({"event": "val", **metrics, "seconds": time.time() - t0})
+            value = metrics[self.cfg.best_metric]
+            if value == value and (self.best["value"] is None or value < self.best["value"]):
+                self.best = {"metric": self.cfg.best_metric, "value": value, "epoch": self.epoch,
+                             "step": self.global_step, "metrics": metrics}
+                atomic_save(self.weights(), self.out / "best.pt")
+        if self.world > 1:
+            dist.barrier()
+        return metrics
+
+    def _agree(self, flag: bool) -> bool:
+        """True on every rank if it is true on any (so all ranks stop at the same step)."""
+        if self.world == 1:
+            return flag
+        t = torch.tensor([1.0 if flag else 0.0], device=self.device)
+        dist.all_reduce(t, op=dist.ReduceOp.MAX)
+        return bool(t.item())
+
+    def _install_signal_handlers(self) -> None:
+        def handler(signum, frame):
+            self._stop_signal = True
+        for s in (signal.SIGTERM, signal.SIGINT):
+            try:
+                signal.signal(s, handler)
+            except ValueError:  # not the main thread
+                pass
+
+    # -- the loop ---------------------------------------------------------------------------
+
+    def fit(self) -> dict:
+        c = self.cfg
+        if c.best_metric not in METRIC_NAMES:
+            raise ValueError(f"--best-metric must be one of {METRIC_NAMES}")
+        if self.main:
+            self.out.mkdir(parents=True, exist_ok=True)
+            (self.out / "train_config.json").write_text(json.dumps(dataclasses.asdict(c), indent=2))
+            self.log({"event": "start", "resumed_from": self.resumed_from, "world": self.world,
+                      "device": str(self.device), "model_config": self.model.cfg.to_dict()})
+        self._install_signal_handlers()
+        t_start = time.time()
+        steps_here = 0
+        stop_reason = "epochs"
+        step_seconds = 0.0
+        while self.epoch < c.epochs:
+            self.train_set.set_epoch(self.epoch)
+            self.sampler.set_epoch(self.epoch, start=self.step_in_epoch * c.batch_size)
+            loader = DataLoader(self.train_set, batch_size=c.batch_size, sampler=self.sampler,
+                                num_workers=c.workers, collate_fn=collate,
+                                pin_memory=self.device.type == "cuda", drop_last=False)
+            per_epoch = -(-self.sampler.per_rank() // c.batch_size)
+            bar = tqdm(loader, total=per_epoch, initial=self.step_in_epoch, desc=f"epoch {self.epoch}",
+                       disable=not (self.main and c.progress), dynamic_ncols=True)
+            stopped = False
+            for batch in bar:
+                t0 = time.time()
+                loss = self.train_step(batch, self.epoch)
+                self.step_in_epoch += 1
+                steps_here += 1
+                dt = time.time() - t0
+                step_seconds = dt if steps_here == 1 else 0.9 * step_seconds + 0.1 * dt
+                bar.set_postfix(loss=f"{loss:.3f}", lr=self.lr_at(self.epoch), s_per_step=f"{dt:.2f}")
+                if self.global_step % c.log_every_steps == 0 or steps_here == 1:
+                    self.log({"event": "train", "loss": loss, "lr": self.lr_at(self.epoch),
+                              "lcv_trainable": self.lcv_trainable(self.epoch),
+                              "step_seconds": dt})
+                if c.val_every_steps and self.global_step % c.val_every_steps == 0:
+                    self.validate()
+                if self.global_step % c.checkpoint_every_steps == 0:
+                    self.save_checkpoint()
+                reason = None
+                if c.max_steps is not None and steps_here >= c.max_steps:
+                    reason = "max_steps"
+                elif c.time_budget is not None and time.time() - t_start + step_seconds > c.time_budget:
+                    reason = "time_budget"
+                elif self._stop_signal:
+                    reason = "signal"
+                if self._agree(reason is not None):
+                    stop_reason, stopped = reason or "peer", True
+                    break
+            bar.close()
+            if stopped:
+                if self.step_in_epoch >= per_epoch:  # the break fell on the epoch's last batch
+                    self.epoch, self.step_in_epoch = self.epoch + 1, 0
+                    if not c.val_every_steps:
+                        self.validate()
+                break
+            self.epoch, self.step_in_epoch = self.epoch + 1, 0
+            if not c.val_every_steps:
+                self.validate()
+            self.save_checkpoint()
+        self.save_checkpoint()
+        summary = {"event": "stop", "reason": stop_reason, "steps_this_run": steps_here,
+                   "seconds": time.time() - t_start, "best": self.best}
+        self.log(summary)
+        return summary
+
+
+def main(cfg: TrainConfig) -> dict:
+    trainer = Trainer(cfg)
+    try:
+        return trainer.fit()
+    finally:
+        if dist.is_initialized():
+            dist.destroy_process_group()

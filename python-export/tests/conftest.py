@@ -1,0 +1,53 @@
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+# pyproject.toml sets pythonpath when pytest starts in python-export; this covers runs that
+# collect these tests together with others from the repository root.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+# One thread: the machines running these tests share two cores with other builds, and an
+# oversubscribed multi-threaded step is several times slower than a single-threaded one.
+torch.set_num_threads(1)
+
+def write_fake_dataset(root: Path, splits: dict[str, int], hw=(64, 128), seed: int = 0) -> Path:
+    """Paper layout with column-coded images: R = column, G = row, B = noise; disparity from column.
+
+    The codes let tests check that augmentation moves images and disparity together.
+    """
+    rng = np.random.default_rng(seed)
+    h, w = hw
+    cols = np.arange(w)
+    rows = np.arange(h)
+    for split, n in splits.items():
+        for d in ("image_up", "image_down", "disp_up"):
+            (root / split / d).mkdir(parents=True, exist_ok=True)
+        for i in range(n):
+            img = np.zeros((h, w, 3), np.uint8)
+            img[..., 0] = (cols * 255 // (w - 1))[None, :]
+            img[..., 1] = (rows * 255 // (h - 1))[:, None]
+            img[..., 2] = rng.integers(0, 256, (h, w))
+            bottom = np.roll(img, -2, axis=0)  # the bottom camera sees things higher up
+            disp = np.broadcast_to(1.0 + 60.0 * cols / w, (h, w)).astype(np.float32).copy()
+            disp[: h // 8] = 0.0  # an invalid band
+            Image.fromarray(img).save(root / split / "image_up" / f"{i}.png")
+            Image.fromarray(bottom).save(root / split / "image_down" / f"{i}.png")
+            np.save(root / split / "disp_up" / f"{i}.npy", disp)
+    return root
+
+
+@pytest.fixture
+def dataset_factory(tmp_path):
+    """dataset_factory({"train": n, "val": m}) writes a fake dataset and returns its root."""
+    return lambda splits: write_fake_dataset(tmp_path / "data", splits)
+
+
+@pytest.fixture
+def fake_dataset(dataset_factory) -> Path:
+    return dataset_factory({"train": 6, "val": 2})

@@ -1,0 +1,99 @@
+import numpy as np
+import torch
+
+from sd360_torch.data import Augment, EpochSampler, StereoPairs, collate
+from sd360_torch.preprocess import IMAGENET_MEAN, IMAGENET_STD, latitude_deg
+
+W = 128
+
+
+def unnormalise(x: torch.Tensor) -> np.ndarray:
+    mean = torch.tensor(IMAGENET_MEAN).view(3, 1, 1)
+    std = torch.tensor(IMAGENET_STD).view(3, 1, 1)
+    return ((x * std + mean) * 255).round().numpy()
+
+
+def source_columns(sample) -> np.ndarray:
+    """The original column each output column came from, decoded from the R channel."""
+    r = unnormalise(sample["top"])[0]
+    assert np.all(r == r[:1])  # columns stay whole (no vertical mixing)
+    return np.rint(r[0] * (W - 1) / 255).astype(int)
+
+
+def test_reads_the_paper_layout(fake_dataset):
+    ds = StereoPairs(fake_dataset, "train")
+    assert len(ds) == 6
+    s = ds[0]
+    assert s["top"].shape == (3, 64, W) and s["polar"].shape == (1, 64, W)
+    assert s["disparity"].shape == (64, W)
+    np.testing.assert_allclose(s["polar"][0, :, 0].numpy(), latitude_deg(64), atol=1e-5)
+    np.testing.assert_array_equal(source_columns(s), np.arange(W))
+
+
+def test_flip_roll_and_crop_keep_images_disparity_and_polar_together(fake_dataset):
+    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0.5, roll=True)
+    ds = StereoPairs(fake_dataset, "train", crop_width=48, augment=aug, seed=3)
+    flips = 0
+    for epoch in range(3):
+        ds.set_epoch(epoch)
+        for i in range(len(ds)):
+            s = ds[i]
+            assert s["top"].shape == (3, 64, 48) and s["disparity"].shape == (64, 48)
+            cols = source_columns(s)
+            expected = 1.0 + 60.0 * cols / W
+            np.testing.assert_allclose(s["disparity"][40].numpy(), expected, rtol=1e-6)
+            # Rows never move: G codes the row, the invalid band stays at the top, polar = latitude.
+            g = unnormalise(s["top"])[1][:, 0]
+            np.testing.assert_array_equal(g, np.arange(64) * 255 // 63)
+            assert float(s["disparity"][:8].abs().max()) == 0.0
+            np.testing.assert_allclose(s["polar"][0, :, 5].numpy(), latitude_deg(64), atol=1e-5)
+            # Bottom moved with the top: its R channel codes the same columns.
+            np.testing.assert_array_equal(unnormalise(s["bottom"])[0][0], unnormalise(s["top"])[0][0])
+            step = np.diff(cols) % W
+            assert set(step) <= {1, W - 1}
+            flips += step[0] == W - 1
+    assert 0 < flips < 18  # both orientations occur
+
+
+def test_augmentation_is_deterministic_per_seed_epoch_index(fake_dataset):
+    a = StereoPairs(fake_dataset, "train", crop_width=32, augment=Augment(), seed=5)
+    b = StereoPairs(fake_dataset, "train", crop_width=32, augment=Augment(), seed=5)
+    assert torch.equal(a[2]["top"], b[2]["top"])
+    b.set_epoch(1)
+    assert not torch.equal(a[2]["top"], b[2]["top"])
+
+
+def test_colour_jitter_is_shared_by_both_images(fake_dataset):
+    aug = Augment(brightness=0.4, contrast=0.4, saturation=0.4, hflip_prob=0, roll=False)
+    plain = StereoPairs(fake_dataset, "train")[1]
+    s = StereoPairs(fake_dataset, "train", augment=aug, seed=1)[1]
+    assert not torch.allclose(s["top"], plain["top"])
+    # The bottom image is the top one rolled up by 2 rows; jitter must keep that relation.
+    assert torch.allclose(s["bottom"][:, :-2], s["top"][:, 2:], atol=1e-5)
+
+
+def test_resizes_to_the_model_height(fake_dataset):
+    s = StereoPairs(fake_dataset, "val", height=32)[0]
+    assert s["top"].shape == (3, 32, 64) and s["disparity"].shape == (32, 64)
+    np.testing.assert_allclose(s["polar"][0, :, 0].numpy(), latitude_deg(32), atol=1e-5)
+    assert set(np.unique(s["disparity"].numpy())) <= set(np.unique(1.0 + 60.0 * np.arange(W) / W).astype(np.float32)) | {0.0}
+
+
+def test_epoch_sampler_splits_ranks_and_resumes():
+    full = list(EpochSampler(10, seed=1))
+    assert sorted(full) == list(range(10))
+    ranks = [list(EpochSampler(10, seed=1, rank=r, world=3)) for r in range(3)]
+    assert all(len(r) == 4 for r in ranks)
+    assert set(sum(ranks, [])) == set(range(10))
+    s = EpochSampler(10, seed=1)
+    s.set_epoch(0, start=4)
+    assert list(s) == full[4:]
+    s.set_epoch(1)
+    assert list(s) != full
+
+
+def test_collate(fake_dataset):
+    ds = StereoPairs(fake_dataset, "train", crop_width=32)
+    b = collate([ds[0], ds[1]])
+    assert b["top"].shape == (2, 3, 64, 32) and b["disparity"].shape == (2, 64, 32)
+    assert b["index"].tolist() == [0, 1]

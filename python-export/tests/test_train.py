@@ -1,0 +1,112 @@
+import json
+
+import pytest
+import torch
+
+from sd360_torch.checkpoint import load_weights
+from sd360_torch.data import collate
+from sd360_torch.train import Trainer, TrainConfig
+
+
+@pytest.fixture
+def data(dataset_factory):
+    return dataset_factory({"train": 3, "val": 1})
+
+
+def config(data, out, **kw) -> TrainConfig:
+    base = dict(data=str(data), out=str(out), width_div=8, max_blocks=1, batch_size=1,
+                crop_width=32, workers=0, epochs=4, lcv_freeze_epochs=1, lr_decay_epoch=2,
+                val_wrap_pad=32, progress=False, checkpoint_every_steps=1000, log_every_steps=1)
+    base.update(kw)
+    return TrainConfig(**base)
+
+
+def batch(trainer, n=1):
+    return collate([trainer.train_set[i] for i in range(n)])
+
+
+def test_lcv_is_frozen_before_the_unfreeze_epoch_and_learned_after(data, tmp_path):
+    t = Trainer(config(data, tmp_path / "run", lcv_freeze_epochs=2))
+    w0 = t.model.lcv.weight.detach().clone()
+    other0 = t.model.feature.project.weight.detach().clone()
+    b = batch(t)
+    for epoch in (0, 1):
+        assert not t.lcv_trainable(epoch)
+        t.train_step(b, epoch)
+        assert t.model.lcv.weight.grad is None
+        assert torch.equal(t.model.lcv.weight.detach(), w0)
+    assert not torch.equal(t.model.feature.project.weight.detach(), other0)  # the rest learns
+    assert t.lcv_trainable(2)
+    t.train_step(b, 2)
+    assert t.model.lcv.weight.grad is not None
+    assert not torch.equal(t.model.lcv.weight.detach(), w0)
+
+
+def test_learning_rate_schedule(data, tmp_path):
+    t = Trainer(config(data, tmp_path / "run", lr_decay_epoch=3))
+    assert [t.lr_at(e) for e in (0, 2, 3, 9)] == [1e-3, 1e-3, 1e-4, 1e-4]
+    t.train_step(batch(t), 3)
+    assert t.optimizer.param_groups[0]["lr"] == 1e-4
+
+
+def read_log(run):
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_two_step_run_writes_a_checkpoint_and_resumes_exactly(data, tmp_path):
+    # 3 samples / batch 1 = 3 steps per epoch: 2 + 2 steps stop in mid-epoch and resume across
+    # the epoch boundary (which validates).
+    run = tmp_path / "run"
+    first = Trainer(config(data, run, max_steps=2)).fit()
+    assert first["reason"] == "max_steps"
+    assert (run / "last.pt").exists() and not list(run.glob(".*tmp"))
+    ck = torch.load(run / "last.pt", weights_only=False)
+    assert (ck["epoch"], ck["step_in_epoch"], ck["global_step"], ck["samples_seen"]) == (0, 2, 2, 2)
+    assert {"optimizer", "rng", "best", "weights"} <= set(ck)
+
+    resumed = Trainer(config(data, run, max_steps=2))
+    assert resumed.resumed_from == str(run / "last.pt")
+    resumed.fit()
+    straight = Trainer(config(data, tmp_path / "straight", max_steps=4))
+    straight.fit()
+    assert resumed.global_step == straight.global_step == 4
+    for (k, a), b in zip(resumed.model.state_dict().items(), straight.model.state_dict().values()):
+        assert torch.allclose(a.float(), b.float(), atol=1e-6), k
+
+    events = read_log(run)
+    assert [e["event"] for e in events].count("start") == 2
+    train = [e for e in events if e["event"] == "train"]
+    assert [e["global_step"] for e in train] == [1, 2, 3, 4]
+    val = [e for e in events if e["event"] == "val"]
+    assert len(val) == 1 and val[0]["epoch"] == 1  # after the first full epoch
+    assert all(k in val[0] for k in ("disp_mae", "disp_rmse", "depth_mae", "depth_rmse"))
+
+    model, record = load_weights(run / "best.pt")
+    assert record["provenance"]["best"]["value"] == val[0]["depth_rmse"]
+    assert record["trained_hw"] == [64, 128] and record["preprocess"] == "ours"
+
+
+def test_resumes_from_best_weights_when_the_checkpoint_is_gone(data, tmp_path):
+    run = tmp_path / "run"
+    Trainer(config(data, run, max_steps=3)).fit()  # one epoch: validates, writes best.pt
+    (run / "last.pt").unlink()
+    t = Trainer(config(data, run, max_steps=1))
+    assert t.resumed_from == str(run / "best.pt")
+    assert (t.epoch, t.global_step) == (1, 3)
+    best, _ = load_weights(run / "best.pt")
+    for a, b in zip(t.model.state_dict().values(), best.state_dict().values()):
+        assert torch.equal(a, b)
+
+
+def test_time_budget_stops_after_one_step_with_a_checkpoint(data, tmp_path):
+    run = tmp_path / "run"
+    summary = Trainer(config(data, run, time_budget=1e-3, bf16=True, val_split=None)).fit()
+    assert summary["reason"] == "time_budget" and summary["steps_this_run"] == 1
+    assert torch.load(run / "last.pt", weights_only=False)["global_step"] == 1
+
+
+def test_weights_of_another_architecture_are_refused(data, tmp_path):
+    run = tmp_path / "run"
+    Trainer(config(data, run, max_steps=1, val_split=None)).fit()
+    with pytest.raises(ValueError, match="weights are for"):
+        Trainer(config(data, run, width_div=4))

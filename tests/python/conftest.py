@@ -1,0 +1,25 @@
+"""Shared fixtures for the end-to-end tests: the `sd360` binary, built once if needed."""
+import os
+import pathlib
+import subprocess
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+
+
+@pytest.fixture(scope="session")
+def sd360():
+    """Path to the sd360 binary (SD360_BIN, or the workspace's debug build)."""
+    path = pathlib.Path(os.environ.get("SD360_BIN", ROOT / "target" / "debug" / "sd360"))
+    if "SD360_BIN" not in os.environ:
+        subprocess.run(["cargo", "build", "-q", "-p", "sd360-cli"], cwd=ROOT, check=True)
+    assert path.exists(), f"sd360 binary not found at {path}"
+
+    def run(*args, check=True):
+        proc = subprocess.run([str(path), *map(str, args)], capture_output=True, text=True)
+        if check and proc.returncode != 0:
+            raise AssertionError(f"sd360 {' '.join(map(str, args))} failed: {proc.stderr}")
+        return proc
+
+    return run
