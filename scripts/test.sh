@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
-# Every test of the project: Rust (all crates, including the shader validation and lavapipe tests)
-# and Python (the PyTorch side and the third-party reader tests of our output files).
+# Every test of the project: Rust (all crates) and Python (the PyTorch side and the third-party
+# reader tests of our output files, which run the sd360 binary).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
+cargo build --workspace --locked
 cargo test --workspace --locked
-cargo build --locked -q -p sd360-cli
-SD360_BIN="$PWD/target/debug/sd360" .venv/bin/python -m pytest -q tests/python python-export/tests
+SD360_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/sd360" .venv/bin/python -m pytest -q tests/python python-export/tests

@@ -13,7 +13,7 @@ def sd360():
     """Path to the sd360 binary (SD360_BIN, or the workspace's debug build)."""
     path = pathlib.Path(os.environ.get("SD360_BIN", ROOT / "target" / "debug" / "sd360"))
     if "SD360_BIN" not in os.environ:
-        subprocess.run(["cargo", "build", "-q", "-p", "sd360-cli"], cwd=ROOT, check=True)
+        subprocess.run(["cargo", "build", "-q", "--workspace"], cwd=ROOT, check=True)
     assert path.exists(), f"sd360 binary not found at {path}"
 
     def run(*args, check=True):

@@ -41,9 +41,13 @@ pub(crate) fn write_atomic_seek(
         });
     }
     let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
-    let mut tmp = tempfile::Builder::new()
-        .prefix(&format!(".{name}."))
-        .suffix(".tmp")
+    let mut builder = tempfile::Builder::new();
+    let prefix = format!(".{name}.");
+    builder.prefix(&prefix).suffix(".tmp");
+    // tempfile creates private (0600) files; outputs get the usual 0666 less the umask instead.
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    let mut tmp = builder
         .tempfile_in(dir)
         .map_err(|e| Error::io(path, e))?;
     f(tmp.as_file_mut()).map_err(|e| Error::io(path, e))?;
@@ -84,6 +88,17 @@ mod tests {
         std::fs::write(&path, b"a much longer old content").unwrap();
         write_atomic(&path, |w| w.write_all(b"new")).unwrap();
         assert_eq!(std::fs::read(&path).unwrap(), b"new");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn outputs_are_readable_by_others() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("out.bin");
+        write_atomic(&path, |w| w.write_all(b"x")).unwrap();
+        let mode = std::fs::metadata(&path).unwrap().permissions().mode();
+        assert_ne!(mode & 0o044, 0, "mode {mode:o}: group/other cannot read");
     }
 
     #[test]

@@ -1,0 +1,149 @@
+//! `sd360 infer` end to end on the tract backend: the fixture model through the CLI, and the
+//! built-in default model on the example pair.
+
+use sd360_core::io::maps;
+use sd360_core::MapKind;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
+}
+
+fn sd360(args: &[&Path]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sd360")).args(args).output().expect("run sd360")
+}
+
+fn p(s: &str) -> &Path {
+    Path::new(s)
+}
+
+#[test]
+fn fixture_model_through_the_cli_matches_pytorch() {
+    // The fixture pair was pre-processed exactly as the CLI does (mode "ours", no padding), so the
+    // CLI's disparity must match PyTorch's `disparity.npy` to fp32 accuracy, apart from 8-bit PNG
+    // input (the PNGs are what the .npy inputs were made from).
+    let dir = tempfile::tempdir().unwrap();
+    let disp = dir.path().join("disp.npy");
+    let depth = dir.path().join("depth.exr");
+    let o = sd360(&[
+        p("infer"),
+        &repo("tests/fixtures/top.png"),
+        &repo("tests/fixtures/bottom.png"),
+        p("--model"),
+        &repo("tests/fixtures/tiny.onnx"),
+        p("-o"),
+        &depth,
+        p("--disparity"),
+        &disp,
+        p("--threads"),
+        p("2"),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let got = maps::read_map(&disp, MapKind::Disparity).unwrap();
+    let file = std::fs::File::open(repo("tests/fixtures/disparity.npy")).unwrap();
+    let want: ndarray::ArrayD<f32> = ndarray_npy::ReadNpyExt::read_npy(file).unwrap();
+    let mut diffs: Vec<f32> = got.data.iter().zip(want.iter()).map(|(a, b)| (a - b).abs()).collect();
+    assert_eq!(diffs.len(), want.len());
+    diffs.sort_unstable_by(f32::total_cmp);
+    let q999 = diffs[(diffs.len() - 1) * 999 / 1000];
+    assert!(q999 < 1e-3, "99.9 % quantile {q999}");
+    let depth = maps::read_map(&depth, MapKind::Depth).unwrap();
+    assert_eq!(depth, got.disparity_to_depth(0.2));
+}
+
+#[test]
+fn bad_inputs_are_reported_without_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("depth.exr");
+    let small = dir.path().join("small.png");
+    sd360_core::io::color::write_rgb8_png(&small, 32, 16, &[9; 32 * 16 * 3]).unwrap();
+    let o = sd360(&[p("infer"), &repo("tests/fixtures/top.png"), &small, p("-o"), &out]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("small.png") && e.contains("32x16"), "{e}");
+    assert!(!out.exists());
+
+    let notmodel = dir.path().join("model.onnx");
+    std::fs::write(&notmodel, b"nope").unwrap();
+    let o = sd360(&[
+        p("infer"),
+        &repo("tests/fixtures/top.png"),
+        &repo("tests/fixtures/bottom.png"),
+        p("--model"),
+        &notmodel,
+        p("-o"),
+        &out,
+    ]);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("model.onnx") && e.contains("not an ONNX model"), "{e}");
+}
+
+#[test]
+fn directory_mode_reports_bad_pairs_and_continues() {
+    let dir = tempfile::tempdir().unwrap();
+    let (up, down, out) = (dir.path().join("up"), dir.path().join("down"), dir.path().join("out"));
+    std::fs::create_dir_all(&up).unwrap();
+    std::fs::create_dir_all(&down).unwrap();
+    for name in ["a.png", "b.png"] {
+        std::fs::copy(repo("tests/fixtures/top.png"), up.join(name)).unwrap();
+    }
+    std::fs::copy(repo("tests/fixtures/bottom.png"), down.join("a.png")).unwrap();
+    let o = sd360(&[
+        p("infer"),
+        p("--top-dir"),
+        &up,
+        p("--bottom-dir"),
+        &down,
+        p("--out-dir"),
+        &out,
+        p("--model"),
+        &repo("tests/fixtures/tiny.onnx"),
+        p("--outputs"),
+        p("depth,disparity,preview,ply"),
+        p("--format"),
+        p("npy"),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("b.png") && e.contains("no bottom image") && e.contains("1 of 2 pairs"), "{e}");
+    for f in ["a.depth.npy", "a.disparity.npy", "a.preview.png", "a.cloud.ply"] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    assert!(!out.join("b.depth.npy").exists());
+}
+
+#[test]
+fn default_model_on_the_example_pair() {
+    // The main job of the README: the built-in model, the shipped example pair (a synthetic room
+    // from the test seed, never trained on), all outputs.
+    let dir = tempfile::tempdir().unwrap();
+    let (depth, ply, preview) = (dir.path().join("d.exr"), dir.path().join("c.ply"), dir.path().join("p.png"));
+    let o = sd360(&[
+        p("infer"),
+        &repo("examples/top.png"),
+        &repo("examples/bottom.png"),
+        p("-o"),
+        &depth,
+        p("--ply"),
+        &ply,
+        p("--preview"),
+        &preview,
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("built-in default model") && stderr.contains("tract"), "{stderr}");
+    let d = maps::read_map(&depth, MapKind::Depth).unwrap();
+    assert_eq!((d.height, d.width), (512, 1024));
+    // Rows away from the poles: depth must be valid for nearly every pixel and inside a room.
+    let rows = 26..486;
+    let band: Vec<f32> = rows.flat_map(|r| (0..1024).map(move |c| (r, c))).map(|(r, c)| d.get(r, c)).collect();
+    let valid: Vec<f32> = band.iter().copied().filter(|v| *v > 0.0).collect();
+    assert!(valid.len() as f64 > 0.95 * band.len() as f64, "{} of {} valid", valid.len(), band.len());
+    assert!(valid.iter().all(|v| v.is_finite() && *v < 1000.0));
+    let mut sorted = valid.clone();
+    sorted.sort_unstable_by(f32::total_cmp);
+    let median = sorted[sorted.len() / 2];
+    assert!((0.3..30.0).contains(&median), "median depth {median} m is not a room's");
+    assert!(ply.is_file() && preview.is_file());
+}
