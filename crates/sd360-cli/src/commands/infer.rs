@@ -155,7 +155,9 @@ fn directory(
         };
         if let Err(e) = result {
             failed += 1;
-            bar.println(format!("sd360: error: {e:#}"));
+            // `suspend` prints whether or not the bar is drawn (`println` is silent when stderr is
+            // not a terminal, which would hide the failure from logs).
+            bar.suspend(|| eprintln!("sd360: error: {e:#}"));
         }
         bar.inc(1);
     }

@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# Renders (or completes) the synthetic training data and trains the default model, resuming from
+# runs/default256/last.pt, or from best.pt's weights if last.pt is gone. Everything it writes is
+# git-ignored (data/, runs/) and re-made from seeds when missing. Run it in the background:
+#   nohup bash scripts/train_default.sh 7000 > runs/default256.log 2>&1 &
+# then export the best weights into the shipped model:
+#   (cd python-export && PYTHONPATH=. ../.venv/bin/python -m sd360_torch export \
+#       --weights ../runs/default256/best.pt --out ../models/sd360-default.onnx)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+budget=${1:-7000}   # seconds of training in this invocation
+train_count=${TRAIN_COUNT:-3000}
+data=data/synth256
+cargo build --release -q -p sd360-cli
+sd360=target/release/sd360
+for split in val:48 test:100 "train:$train_count"; do
+  "$sd360" synth --out "$data" --split "${split%%:*}" --count "${split##*:}" --height 256 --seed 2026
+done
+mkdir -p runs
+cd python-export
+PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$(nproc)" train --data "../$data" \
+  --out ../runs/default256 --dataset-name "sd360-synth v1 rooms, 256x512, seed 2026" \
+  --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
+  --epochs 40 --lr-decay-epoch 32 --lcv-freeze-epochs 4 \
+  --val-limit 16 --val-every-steps 250 --checkpoint-every-steps 50 \
+  --time-budget "$budget" --no-progress
