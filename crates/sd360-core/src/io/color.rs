@@ -23,10 +23,6 @@ impl ColorImage {
     pub fn to_rgb8(&self) -> Vec<u8> {
         self.data.iter().map(|&v| unit_to_u8(v)).collect()
     }
-
-    fn size_text(&self) -> String {
-        format!("{}x{}", self.width, self.height)
-    }
 }
 
 pub(crate) fn unit_to_u8(v: f32) -> u8 {
@@ -96,14 +92,7 @@ pub fn read_pair(top: &Path, bottom: &Path) -> Result<(ColorImage, ColorImage)> 
     let t = read_color(top)?;
     let b = read_color(bottom)?;
     check_equirect(top, &t)?;
-    if (t.height, t.width) != (b.height, b.width) {
-        return Err(Error::SizeMismatch {
-            first: top.to_owned(),
-            first_size: t.size_text(),
-            second: bottom.to_owned(),
-            second_size: b.size_text(),
-        });
-    }
+    check_same_size(top, (t.height, t.width), bottom, (b.height, b.width))?;
     Ok((t, b))
 }
 
