@@ -78,13 +78,32 @@ def tame_batchnorm(model: SD360Net, batches: list[tuple[torch.Tensor, ...]]) -> 
     model.eval()
 
 
+def tiny_model(seed: int = 0) -> SD360Net:
+    """The fixture model of `make_fixtures(seed)`, in eval mode: seeded initialisation, BatchNorm
+    statistics tamed on the synthetic pairs seed .. seed + 3.
+
+    With the same torch build this gives the weights exported into `tests/fixtures/tiny.onnx`
+    bit for bit (its PyTorch outputs are `disparity.npy` and `cost.npy`), so tests can run the
+    same weights through PyTorch and through the Rust backends.
+    """
+    torch.manual_seed(seed)
+    h, w = FIXTURE_HW
+    model = SD360Net(tiny_config(h))
+    polar = torch.from_numpy(polar_map(h, w))[None]
+    calib = []
+    for k in range(4):
+        t, b, _ = synthetic_pair(FIXTURE_HW, seed + k)
+        calib.append((preprocess_image(t, FIXTURE_MODE)[None], preprocess_image(b, FIXTURE_MODE)[None], polar))
+    tame_batchnorm(model, calib)
+    return model
+
+
 def make_fixtures(out: str | Path, seed: int = 0) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    torch.manual_seed(seed)
     h, w = FIXTURE_HW
-    cfg = tiny_config(h)
-    model = SD360Net(cfg)
+    model = tiny_model(seed)
+    cfg = model.cfg
 
     top_u8, bottom_u8, gt = synthetic_pair(FIXTURE_HW, seed)
     Image.fromarray(top_u8).save(out / "top.png")
@@ -92,12 +111,6 @@ def make_fixtures(out: str | Path, seed: int = 0) -> dict:
     top = preprocess_image(top_u8, FIXTURE_MODE)[None]
     bottom = preprocess_image(bottom_u8, FIXTURE_MODE)[None]
     polar = torch.from_numpy(polar_map(h, w))[None]
-
-    calib = [(top, bottom, polar)]
-    for k in range(3):
-        t, b, _ = synthetic_pair(FIXTURE_HW, seed + 1 + k)
-        calib.append((preprocess_image(t, FIXTURE_MODE)[None], preprocess_image(b, FIXTURE_MODE)[None], polar))
-    tame_batchnorm(model, calib)
 
     with torch.no_grad():
         disparity, cost = model(top, bottom, polar, return_cost=True)

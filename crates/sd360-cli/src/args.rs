@@ -37,6 +37,60 @@ sd360 depth disp.exr -o depth.png --baseline 0.25 --preview depth_preview.png")]
     #[command(after_help = "Examples:\n  sd360 pointcloud depth.exr --color top.png -o cloud.ply\n  \
 sd360 pointcloud depth.npy -o cloud.ply --ascii --max-range 10 --pole-crop 0.05")]
     Pointcloud(PointcloudArgs),
+    /// Measure a model on a dataset split with the paper's metrics, as the Python trainer validates.
+    #[command(after_help = "Examples:\n  sd360 eval --data data/synth --split test --report report.json\n  \
+sd360 eval --data data/synth/val --model my.onnx --limit 50 --csv per_image.csv --error-maps errors/\n\n\
+The dataset is in the paper's layout: <DATA>/<SPLIT>/image_up/<n>.png, image_down/<n>.png,\n\
+disp_up/<n>.npy (float disparity in degrees of the top view, 0 = invalid); DATA may be the split\n\
+folder itself. Metrics (SPEC section 5): disparity MAE/RMSE in degrees over 0 < gt < 68, depth\n\
+MAE/RMSE in metres (Eq. 1, the model's baseline) over positive gt depth with round(0.05 H) rows\n\
+dropped at each pole; overall figures are means of the per-image figures. They are computed at the\n\
+model's trained size (other sizes are resized, ground truth by nearest neighbour), with the\n\
+model's wrap padding: the numbers of `python -m sd360_torch eval` and of the trainer's\n\
+validation for the same weights (fp32).")]
+    Eval(EvalArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// Dataset root holding <SPLIT>/image_up, image_down, disp_up (or the split folder itself).
+    #[arg(long)]
+    pub data: PathBuf,
+    /// Split to evaluate.
+    #[arg(long, default_value = "test")]
+    pub split: String,
+    /// Model file exported by python-export (default: the model built into the binary).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Only the first N images (in the trainer's order: numeric names numerically).
+    #[arg(long)]
+    pub limit: Option<usize>,
+    /// JSON report: per image, overall, model, settings, backend, timing, provenance.
+    #[arg(long)]
+    pub report: Option<PathBuf>,
+    /// Per-image metrics as CSV.
+    #[arg(long)]
+    pub csv: Option<PathBuf>,
+    /// Folder for per-image |pred − gt| disparity maps, <name>.disp_error.png (created if needed).
+    #[arg(long)]
+    pub error_maps: Option<PathBuf>,
+    /// Top of the error maps' fixed colour scale, degrees: turbo from 0 (blue) to this and above
+    /// (red); pixels without valid ground truth are black.
+    #[arg(long, default_value_t = 5.0)]
+    pub error_max: f32,
+    /// Print one line per image (by default only when there are at most 20).
+    #[arg(long)]
+    pub per_image: bool,
+    /// Camera baseline in metres for the depth metrics (default: the model's).
+    #[arg(long)]
+    pub baseline: Option<f64>,
+    /// CPU threads (0 = one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Do not wrap the image around at its left/right edges (repeat the border columns instead;
+    /// the trainer has no such mode).
+    #[arg(long)]
+    pub no_wrap: bool,
 }
 
 #[derive(Debug, Args)]

@@ -4,9 +4,11 @@
 //! - [`pointcloud`]: depth + colour → points in the top camera's frame.
 //! - [`io`]: colour images in (PNG/JPEG), depth/disparity maps out (EXR, 16-bit PNG, NPY), colour-mapped
 //!   previews and PLY point clouds, every file written atomically.
+//! - [`eval`]: a model's paper metrics on a dataset split, as the Python trainer validates.
 
 pub mod backend;
 pub mod error;
+pub mod eval;
 pub mod geometry;
 pub mod io;
 pub mod map;
@@ -19,3 +21,5 @@ pub mod resample;
 pub use error::{Error, Result};
 pub use geometry::{Equirect, DEFAULT_BASELINE};
 pub use map::{MapKind, ScalarMap};
+/// Model metadata and evaluation reports hold JSON values of this crate's version.
+pub use serde_json;

@@ -1,15 +1,12 @@
 //! `sd360 infer`: one pair, or every pair of two directories.
 
-use super::{check_ply_path, check_preview_path};
+use super::{check_ply_path, check_preview_path, estimator};
 use crate::args::{InferArgs, OutputKind};
-use crate::model_source;
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use sd360_core::backend::tract::TractBackend;
 use sd360_core::io::{color, maps, ply, preview};
 use sd360_core::pipeline::{Estimate, Estimator};
 use sd360_core::pointcloud::{self, CloudOptions};
-use sd360_core::preprocess::Padding;
 use sd360_core::MapKind;
 use std::path::{Path, PathBuf};
 
@@ -58,12 +55,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     if a.top_dir.is_none() {
         single.check()?;
     }
-    let model = model_source::load(a.model.as_deref())?;
-    let backend = TractBackend::new(&model, a.threads)?;
-    let padding = if a.no_wrap { Padding::Edge } else { Padding::Wrap };
-    let mut estimator = Estimator::new(model.info.clone(), Box::new(backend), padding);
-    eprintln!("sd360: {} ({})", model.info.summary(), model.source.display());
-    eprintln!("sd360: running on {}", estimator.describe());
+    let (mut estimator, _) = estimator::build(a.model.as_deref(), a.threads, a.no_wrap)?;
     let clouds = CloudOptions { min_range: 0.0, max_range: a.max_range, pole_crop: a.pole_crop };
     match (&a.top_dir, &a.bottom_dir, &a.out_dir) {
         (Some(t), Some(b), Some(o)) => directory(a, &mut estimator, &clouds, t, b, o),

@@ -1,6 +1,8 @@
 //! One module per group of subcommands; each checks its outputs' formats before doing any work.
 
 mod convert;
+mod estimator;
+mod eval;
 mod infer;
 
 use crate::args::{Cli, Command};
@@ -13,6 +15,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Synth(a) => crate::synth::run(&a),
         Command::Depth(a) => convert::depth(&a),
         Command::Pointcloud(a) => convert::pointcloud(&a),
+        Command::Eval(a) => eval::eval(&a),
     }
 }
 

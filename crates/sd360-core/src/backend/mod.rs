@@ -1,8 +1,10 @@
-//! One interface, one folder per device: `tract` runs the ONNX graph on the CPU; the wgpu backend
-//! (our own WGSL kernels) comes next to it.
+//! One interface, one folder per device: `tract` runs the ONNX graph on the CPU; `wgpu` runs our
+//! own WGSL kernels on a GPU.
 
 #[cfg(feature = "tract")]
 pub mod tract;
+#[cfg(feature = "wgpu")]
+pub mod wgpu;
 
 use crate::error::Result;
 use crate::preprocess::NetworkInput;
@@ -21,4 +23,50 @@ pub trait Backend {
     fn describe(&self) -> String;
 
     fn run(&mut self, input: &NetworkInput) -> Result<NetworkOutput>;
+}
+
+/// Which backend runs the network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Choice {
+    /// wgpu on a hardware adapter; tract when there is only a software adapter or none.
+    #[default]
+    Auto,
+    /// wgpu, software adapters (lavapipe, llvmpipe) included.
+    Gpu,
+    /// tract on the CPU.
+    Cpu,
+}
+
+/// A backend for `model` as `choice` asks, and, when `Auto` had to fall back, why (for stderr).
+#[allow(unused_variables)]
+pub fn open(model: &crate::model::Model, choice: Choice, threads: usize) -> Result<(Box<dyn Backend>, Option<String>)> {
+    #[cfg(feature = "wgpu")]
+    {
+        let try_gpu = |allow_software| {
+            let options = wgpu::GpuOptions { allow_software, ..Default::default() };
+            wgpu::WgpuBackend::new(model, &options).map(|b| Box::new(b) as Box<dyn Backend>)
+        };
+        match choice {
+            Choice::Gpu => return Ok((try_gpu(true)?, None)),
+            Choice::Auto => match try_gpu(false) {
+                Ok(b) => return Ok((b, None)),
+                Err(e) if cfg!(feature = "tract") => {
+                    let note = format!("GPU backend unavailable ({e}); running on the CPU");
+                    return open(model, Choice::Cpu, threads).map(|(b, _)| (b, Some(note)));
+                }
+                Err(e) => return Err(e),
+            },
+            Choice::Cpu => {}
+        }
+    }
+    #[cfg(not(feature = "wgpu"))]
+    if choice == Choice::Gpu {
+        return Err(crate::Error::Invalid("this build has no GPU backend (cargo feature `wgpu`)".into()));
+    }
+    #[cfg(feature = "tract")]
+    {
+        Ok((Box::new(tract::TractBackend::new(model, threads)?), None))
+    }
+    #[cfg(not(feature = "tract"))]
+    Err(crate::Error::Invalid("this build has no CPU backend (cargo feature `tract`)".into()))
 }

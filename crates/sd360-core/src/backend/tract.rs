@@ -32,7 +32,7 @@ impl TractBackend {
         };
         let (h, w) = (model.info.input_height, model.info.input_width);
         let mut graph = tract_onnx::onnx()
-            .model_for_proto_model(&model.proto)
+            .model_for_read(&mut &model.bytes[..])
             .map_err(|e| fail("cannot load the ONNX graph", e))?;
         let names: Vec<String> = graph
             .input_outlets()

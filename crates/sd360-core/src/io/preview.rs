@@ -34,16 +34,24 @@ const TURBO_START: f64 = 0.1;
 /// Maps positive values (0 = invalid) onto turbo, the 2nd-98th percentile range spanning the map.
 fn colorize(values: &[f32]) -> Vec<u8> {
     let (lo, hi) = percentile_range(values, 0.02, 0.98);
+    let valid: Vec<Option<f32>> = values.iter().map(|&v| (v > 0.0).then_some(v)).collect();
+    colorize_fixed(&valid, lo, hi)
+}
+
+/// RGB8 of values on a fixed scale: `lo` (and below) is blue, `hi` (and above) red, `None`
+/// (invalid) black. For maps whose colours must mean the same in every image, such as error maps.
+pub fn colorize_fixed(values: &[Option<f32>], lo: f32, hi: f32) -> Vec<u8> {
     let span = (hi - lo).max(f32::EPSILON);
     let mut rgb = Vec::with_capacity(3 * values.len());
-    for &v in values {
-        if v > 0.0 {
-            let t = ((v - lo) / span).clamp(0.0, 1.0);
-            // Turbo's first tenth is near-black, too close to the invalid colour: start at blue.
-            let c = colorous::TURBO.eval_continuous(TURBO_START + (1.0 - TURBO_START) * t as f64);
-            rgb.extend_from_slice(&[c.r, c.g, c.b]);
-        } else {
-            rgb.extend_from_slice(&[0, 0, 0]);
+    for v in values {
+        match v {
+            Some(v) => {
+                let t = ((v - lo) / span).clamp(0.0, 1.0);
+                // Turbo's first tenth is near-black, too close to the invalid colour: start at blue.
+                let c = colorous::TURBO.eval_continuous(TURBO_START + (1.0 - TURBO_START) * t as f64);
+                rgb.extend_from_slice(&[c.r, c.g, c.b]);
+            }
+            None => rgb.extend_from_slice(&[0, 0, 0]),
         }
     }
     rgb
@@ -71,5 +79,14 @@ mod tests {
         assert!(near[0] > near[2], "near should be red-ish: {near:?}");
         assert!(far[2] > far[0], "far should be blue-ish: {far:?}");
         assert_eq!(invalid, &[0, 0, 0]);
+    }
+
+    #[test]
+    fn fixed_scale_saturates_and_keeps_invalid_black() {
+        let rgb = colorize_fixed(&[Some(0.0), Some(5.0), Some(50.0), None], 0.0, 5.0);
+        assert!(rgb[2] > rgb[0], "0 should be blue: {:?}", &rgb[0..3]);
+        assert_eq!(&rgb[3..6], &rgb[6..9], "values above the scale saturate");
+        assert!(rgb[3] > rgb[5], "the top of the scale should be red: {:?}", &rgb[3..6]);
+        assert_eq!(&rgb[9..12], &[0, 0, 0]);
     }
 }

@@ -1,10 +1,10 @@
 //! The model as read from an ONNX file exported by `python-export/`.
 
 pub mod info;
+pub mod onnx;
+pub mod proto;
+pub mod weights;
 
 pub use info::{ModelInfo, Preprocess};
-#[cfg(feature = "tract")]
-pub mod onnx;
-
-#[cfg(feature = "tract")]
 pub use onnx::Model;
+pub use weights::{ConvLayer, Tensor, Weights};
