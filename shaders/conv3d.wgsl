@@ -368,7 +368,7 @@ fn conv_split(@builtin(workgroup_id) wid: vec3<u32>, @builtin(local_invocation_i
     // 0 all three, 1 no tap below level 0, 2 none above D-1, 3 only the centre (D = 1).
     let below = t.d == 0u;
     let above = t.d + 1u >= P.in_d;
-    let case_ = 0u;
+    let case_ = select(select(0u, 2u, above), select(1u, 3u, above), below);
     let plane = P.in_h * P.in_w;
     let wtop = (case_ * P.cob + t.blk) * P.top_cpad * 36u;
     for (var c0 = 0u; c0 < P.top_c; c0 += 12u) {

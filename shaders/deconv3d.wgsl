@@ -105,7 +105,7 @@ fn accumulate(l: u32, wid: vec3<u32>) {
                 kd = 0u;
             }
         }
-        let level = P.in_base + (iz - P.iz0 * 0u) * P.in_c * plane;
+        let level = P.in_base + (iz - P.iz0) * P.in_c * plane;
         for (var c = 0u; c < P.ic_chunks; c++) {
             workgroupBarrier();
             for (var e = l; e < IC_CHUNK * TILE_IN; e += 256u) {
@@ -134,27 +134,49 @@ fn accumulate(l: u32, wid: vec3<u32>) {
                 let v12 = s_in[sb + TILE_W + 2u];
                 // s_w[(i*9 + kh*3 + kw)*8 + og*2 + h]
                 let wb = i * 72u + og * 2u;
-                for (var h = 0u; h < 2u; h++) {
-                    let w0 = s_w[wb + h];
-                    let w1 = s_w[wb + h + 8u];
-                    let w2 = s_w[wb + h + 16u];
-                    let w3 = s_w[wb + h + 24u];
-                    let w4 = s_w[wb + h + 32u];
-                    let w5 = s_w[wb + h + 40u];
-                    let w6 = s_w[wb + h + 48u];
-                    let w7 = s_w[wb + h + 56u];
-                    let w8 = s_w[wb + h + 64u];
-                    let k = h * 8u;
+                {
+                    let w0 = s_w[wb + 0u];
+                    let w1 = s_w[wb + 0u + 8u];
+                    let w2 = s_w[wb + 0u + 16u];
+                    let w3 = s_w[wb + 0u + 24u];
+                    let w4 = s_w[wb + 0u + 32u];
+                    let w5 = s_w[wb + 0u + 40u];
+                    let w6 = s_w[wb + 0u + 48u];
+                    let w7 = s_w[wb + 0u + 56u];
+                    let w8 = s_w[wb + 0u + 64u];
+
                     // super-pixel j = 0: inputs (b, a) = v00, (b, a+1) = v01, (b+1, a) = v10, (b+1, a+1) = v11
-                    acc[k + 0u] += v00 * w4;
-                    acc[k + 1u] += v01 * w3 + v00 * w5;
-                    acc[k + 2u] += v10 * w1 + v00 * w7;
-                    acc[k + 3u] += v11 * w0 + v10 * w2 + v01 * w6 + v00 * w8;
+                    acc[0u] += v00 * w4;
+                    acc[1u] += v01 * w3 + v00 * w5;
+                    acc[2u] += v10 * w1 + v00 * w7;
+                    acc[3u] += v11 * w0 + v10 * w2 + v01 * w6 + v00 * w8;
                     // super-pixel j = 1: one input column to the right
-                    acc[k + 4u] += v01 * w4;
-                    acc[k + 5u] += v02 * w3 + v01 * w5;
-                    acc[k + 6u] += v11 * w1 + v01 * w7;
-                    acc[k + 7u] += v12 * w0 + v11 * w2 + v02 * w6 + v01 * w8;
+                    acc[4u] += v01 * w4;
+                    acc[5u] += v02 * w3 + v01 * w5;
+                    acc[6u] += v11 * w1 + v01 * w7;
+                    acc[7u] += v12 * w0 + v11 * w2 + v02 * w6 + v01 * w8;
+                }
+                {
+                    let w0 = s_w[wb + 1u];
+                    let w1 = s_w[wb + 1u + 8u];
+                    let w2 = s_w[wb + 1u + 16u];
+                    let w3 = s_w[wb + 1u + 24u];
+                    let w4 = s_w[wb + 1u + 32u];
+                    let w5 = s_w[wb + 1u + 40u];
+                    let w6 = s_w[wb + 1u + 48u];
+                    let w7 = s_w[wb + 1u + 56u];
+                    let w8 = s_w[wb + 1u + 64u];
+
+                    // super-pixel j = 0: inputs (b, a) = v00, (b, a+1) = v01, (b+1, a) = v10, (b+1, a+1) = v11
+                    acc[8u] += v00 * w4;
+                    acc[9u] += v01 * w3 + v00 * w5;
+                    acc[10u] += v10 * w1 + v00 * w7;
+                    acc[11u] += v11 * w0 + v10 * w2 + v01 * w6 + v00 * w8;
+                    // super-pixel j = 1: one input column to the right
+                    acc[12u] += v01 * w4;
+                    acc[13u] += v02 * w3 + v01 * w5;
+                    acc[14u] += v11 * w1 + v01 * w7;
+                    acc[15u] += v12 * w0 + v11 * w2 + v02 * w6 + v01 * w8;
                 }
             }
         }

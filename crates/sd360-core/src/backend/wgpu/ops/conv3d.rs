@@ -723,4 +723,31 @@ mod tests {
         let e = conv.record_split(&mut plan, "s", &map.map(), &vol, &out, false).unwrap_err().to_string();
         assert!(e.contains("the layer takes 5"), "{e}");
     }
+
+    /// Throughput of the main tilings (not a check): `cargo test ... conv3d::tests::throughput -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn throughput() {
+        let Some(gpu) = gpu() else { return };
+        let (d, h, w) = (13, 32, 64);
+        for (cin, cout, stride) in [(32, 32, 1), (32, 64, 2), (64, 64, 1), (32, 1, 1)] {
+            let mut plan = Plan::new(gpu.clone());
+            let conv = Conv3d::new(&mut plan, &layer(cin, cout, stride, 30)).unwrap();
+            let input = plan.tensor("in", [d, cin, h, w]).unwrap();
+            let out_dims = conv.output_dims(input.dims);
+            let output = plan.tensor("out", out_dims).unwrap();
+            conv.record(&mut plan, "conv", &input, &output, None, true).unwrap();
+            plan.submit().unwrap();
+            plan.gpu.wait("warm-up").unwrap();
+            let runs = 3;
+            let t = Instant::now();
+            for _ in 0..runs {
+                plan.submit().unwrap();
+            }
+            plan.gpu.wait("timing").unwrap();
+            let secs = t.elapsed().as_secs_f64() / runs as f64;
+            let flop = 2.0 * 27.0 * (cin * out_dims.iter().product::<usize>()) as f64;
+            eprintln!("{cin}->{cout} stride {stride} {:?}: {:.2} ms, {:.2} GFLOP/s on {}", out_dims, secs * 1e3, flop / secs / 1e9, gpu.describe());
+        }
+    }
 }

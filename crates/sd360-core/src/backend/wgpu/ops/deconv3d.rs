@@ -401,6 +401,27 @@ mod tests {
         assert_eq!(second.output_dims([26, 64, 64, 128]), [51, 32, 128, 256]);
     }
 
+    /// Timing of the hourglass's first deconvolution at 512 x 1024 (`cargo test ... -- --ignored`).
+    #[test]
+    #[ignore]
+    fn bench_hourglass_deconv() {
+        let Some(gpu) = gpu() else { return };
+        let mut plan = Plan::new(gpu.clone());
+        let op = Deconv3d::new(&mut plan, &layer(64, 64, 3, 2, [1, 1, 1], 9)).unwrap();
+        let dims = [13, 64, 32, 64];
+        let input = upload(&mut plan, dims, &random(dims.iter().product(), 1));
+        let output = plan.tensor("out", op.output_dims(dims)).unwrap();
+        op.record(&mut plan, "deconv", &input, &output, None, true).unwrap();
+        plan.submit().unwrap();
+        gpu.wait("warm-up").unwrap();
+        let start = std::time::Instant::now();
+        plan.submit().unwrap();
+        gpu.wait("bench").unwrap();
+        let s = start.elapsed().as_secs_f64();
+        let flop = output.len() as f64 * 64.0 * 27.0 / 8.0 * 2.0;
+        eprintln!("deconv {dims:?} -> {:?} on {}: {:.1} ms, {:.2} GFLOP/s", output.dims, gpu.describe(), s * 1e3, flop / s / 1e9);
+    }
+
     #[test]
     fn refuses_unsupported_layers() {
         let Some(gpu) = gpu() else { return };

@@ -211,6 +211,7 @@ mod tests {
     fn assert_abs(got: &[f32], want: &[f32], tol: f32, what: &str) {
         assert_eq!(got.len(), want.len());
         let (i, err) = got.iter().zip(want).map(|(g, w)| (g - w).abs()).enumerate().fold((0, 0.0f32), |a, b| if !(b.1 <= a.1) { b } else { a });
+        eprintln!("{what}: max error {err:.2e}°");
         assert!(err <= tol, "{what}: pixel {i} is {} but should be {} (error {err:.2e}° > {tol:.0e}°)", got[i], want[i]);
     }
 
