@@ -1,4 +1,4 @@
-"""Command line: python -m sd360_torch {train,export,convert,fixtures,eval} --help."""
+"""Command line: python -m sd360_torch {train,export,convert,fixtures,eval,bench} --help."""
 
 from __future__ import annotations
 
@@ -132,6 +132,12 @@ def _cmd_eval(args) -> None:
     print(text)
 
 
+def _cmd_bench(args) -> None:
+    from .bench import main as bench_main
+
+    bench_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .train import TrainConfig
 
@@ -185,6 +191,25 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--device", default="auto")
     v.add_argument("--json", help="also write the metrics here")
     v.set_defaults(func=_cmd_eval)
+
+    from .bench import ENGINES
+
+    b = sub.add_parser("bench", help="time the model in PyTorch (fp32, bf16) and onnxruntime",
+                       description="Time the seeded full model at each height (graph input "
+                       "H x (2H + 64)), each engine in its own child process; --threads (before "
+                       "`bench`) applies to every engine. `sd360 bench` runs this.")
+    b.add_argument("--sizes", default="256,512", help="model heights, comma-separated")
+    b.add_argument("--runs", type=int, default=3, help="timed runs per engine (after the warm-up)")
+    b.add_argument("--warmup", type=int, default=1, help="untimed runs first")
+    b.add_argument("--seed", type=int, default=0, help="weights and inputs")
+    b.add_argument("--cache", default="target/bench", help="folder of the exported models")
+    b.add_argument("--engines", default=",".join(ENGINES), help=f"some of {','.join(ENGINES)}")
+    b.add_argument("--width-div", type=int, default=1, help="scaled variant (tests): widths / this")
+    b.add_argument("--max-blocks", type=int, help="scaled variant (tests): blocks per layer")
+    b.add_argument("--tame-passes", type=int, default=2, help="train-mode passes that set the BN statistics")
+    b.add_argument("--prepare-only", action="store_true", help="only build/export the models")
+    b.add_argument("--json", help="write the report here")
+    b.set_defaults(func=_cmd_bench)
     return p
 
 

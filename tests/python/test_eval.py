@@ -7,9 +7,10 @@ the trainer's own code: `StereoPairs` at the model's height, `evaluate.predict` 
 wrap padding in fp32, `metrics.image_metrics` and `evaluate.evaluate` (MetricAverager).
 
 Tolerance: tract and PyTorch agree on disparity to about 1e-3 degrees at the 99.9 % quantile on
-these tamed weights, so every metric must agree to REL = 1e-3 relative (measured: about 1e-6,
+these tamed weights, so every metric must agree to REL = 1e-3 relative (measured: 1e-7 to 1e-6,
 printed with -s). Where the sizes differ, the two resize the images differently (PIL bilinear on
-8-bit images against sd360's float triangle filter), so that case gets RESIZED_REL.
+8-bit images against sd360's float triangle filter), so that case gets RESIZED_REL
+(measured: about 1e-2).
 """
 import json
 import math
@@ -34,7 +35,7 @@ from sd360_torch.metrics import METRIC_NAMES, image_metrics  # noqa: E402
 torch.set_num_threads(1)  # two shared cores
 TINY = ROOT / "tests" / "fixtures" / "tiny.onnx"
 REL = 1e-3
-RESIZED_REL = 5e-2
+RESIZED_REL = 3e-2
 
 
 @pytest.fixture(scope="module")

@@ -49,6 +49,21 @@ model's trained size (other sizes are resized, ground truth by nearest neighbour
 model's wrap padding: the numbers of `python -m sd360_torch eval` and of the trainer's\n\
 validation for the same weights (fp32).")]
     Eval(EvalArgs),
+    /// Time inference per pair (network and whole pipeline) against PyTorch and onnxruntime.
+    #[command(after_help = "Examples:\n  sd360 bench\n  \
+sd360 bench --sizes 256 --runs 5 --json bench.json\n  \
+sd360 bench --model tests/fixtures/tiny.onnx --no-python --backends cpu\n\n\
+The full paper model with seeded random weights (BatchNorm statistics tamed so the softmax is\n\
+not saturated) is exported at each size by python-export (`python -m sd360_torch bench`) into\n\
+target/bench/ and reused. Every engine x size runs in its own child process: warm-up runs, then\n\
+timed runs (median, min-max) and that process's peak resident memory (VmHWM). Our backends are\n\
+timed on the network alone (a prepared input) and on the whole estimate (pre- and\n\
+post-processing included); PyTorch fp32, PyTorch bf16 autocast and onnxruntime on the same\n\
+graph. Ratios are against PyTorch fp32 of the same size, measured in the same run.")]
+    Bench(BenchArgs),
+    /// One backend on one model for `sd360 bench` (internal): JSON on stdout.
+    #[command(hide = true)]
+    BenchWorker(BenchWorkerArgs),
 }
 
 #[derive(Debug, Args)]
@@ -56,9 +71,9 @@ pub struct EvalArgs {
     /// Dataset root holding <SPLIT>/image_up, image_down, disp_up (or the split folder itself).
     #[arg(long)]
     pub data: PathBuf,
-    /// Split to evaluate.
-    #[arg(long, default_value = "test")]
-    pub split: String,
+    /// Split to evaluate [default: test, or the split folder given as --data].
+    #[arg(long)]
+    pub split: Option<String>,
     /// Model file exported by python-export (default: the model built into the binary).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -84,6 +99,9 @@ pub struct EvalArgs {
     /// Camera baseline in metres for the depth metrics (default: the model's).
     #[arg(long)]
     pub baseline: Option<f64>,
+    /// Where the network runs: auto = our GPU kernels on a hardware GPU, else the CPU.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
     /// CPU threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -136,6 +154,9 @@ pub struct InferArgs {
     /// Camera baseline in metres (default: the model's).
     #[arg(long)]
     pub baseline: Option<f64>,
+    /// Where the network runs: auto = our GPU kernels on a hardware GPU, else the CPU.
+    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
+    pub backend: BackendArg,
     /// CPU threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
@@ -212,4 +233,85 @@ pub struct PointcloudArgs {
     /// Fraction of rows dropped at each pole, where depth is ill-conditioned (e.g. 0.05).
     #[arg(long, default_value_t = 0.0)]
     pub pole_crop: f32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BackendArg {
+    /// wgpu on a hardware GPU; tract on the CPU when only a software adapter or none exists.
+    Auto,
+    /// wgpu, software adapters (lavapipe, llvmpipe) included.
+    Gpu,
+    /// tract on the CPU.
+    Cpu,
+}
+
+impl BackendArg {
+    pub fn choice(self) -> sd360_core::backend::Choice {
+        use sd360_core::backend::Choice;
+        match self {
+            BackendArg::Auto => Choice::Auto,
+            BackendArg::Gpu => Choice::Gpu,
+            BackendArg::Cpu => Choice::Cpu,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum BenchBackend {
+    /// tract on the CPU.
+    Cpu,
+    /// Our WGSL kernels through wgpu (software adapters too, when named).
+    Gpu,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchArgs {
+    /// Model heights; each model takes H x 2H images (graph input H x (2H + 64), wrap padding).
+    #[arg(long, value_delimiter = ',', default_value = "256,512")]
+    pub sizes: Vec<usize>,
+    /// Timed runs per engine and size (after the warm-up).
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    /// Untimed runs first.
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    /// Our backends to time (default: cpu, and gpu when a hardware adapter exists).
+    #[arg(long, value_delimiter = ',')]
+    pub backends: Option<Vec<BenchBackend>>,
+    /// CPU threads for every engine (0 = each engine's default; ours: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Python interpreter with python-export's requirements (default: the repository's
+    /// .venv/bin/python if it exists, else python3).
+    #[arg(long)]
+    pub python: Option<PathBuf>,
+    /// Do not run Python (no PyTorch/onnxruntime timings; models from the cache or --model).
+    #[arg(long)]
+    pub no_python: bool,
+    /// Write every figure here (.json).
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Time only this model file (our backends; no Python, so no ratios), instead of --sizes.
+    #[arg(long, conflicts_with = "sizes")]
+    pub model: Option<PathBuf>,
+    /// Seed of the random weights and inputs.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Folder of the exported models (default: target/bench in the repository).
+    #[arg(long)]
+    pub cache: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct BenchWorkerArgs {
+    #[arg(long)]
+    pub model: PathBuf,
+    #[arg(long)]
+    pub backend: BenchBackend,
+    #[arg(long, default_value_t = 3)]
+    pub runs: usize,
+    #[arg(long, default_value_t = 1)]
+    pub warmup: usize,
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }

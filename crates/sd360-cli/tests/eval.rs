@@ -20,12 +20,16 @@ fn ok(o: &Output) -> String {
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
-/// An error run: exit status 1, one line on stderr, returned.
+/// An error run: exit status 1, nothing on stdout, and one error line on stderr (after the lines
+/// naming the model when the error came during the run), returned.
 fn fails(o: &Output) -> String {
     assert_eq!(o.status.code(), Some(1), "stdout: {}", String::from_utf8_lossy(&o.stdout));
+    assert!(o.stdout.is_empty(), "{}", String::from_utf8_lossy(&o.stdout));
     let e = String::from_utf8_lossy(&o.stderr).into_owned();
-    assert_eq!(e.trim_end().lines().count(), 1, "not one line: {e}");
-    e
+    let errors: Vec<&str> = e.lines().filter(|l| l.starts_with("sd360: error:")).collect();
+    assert_eq!(errors.len(), 1, "not one error line: {e}");
+    assert!(e.lines().all(|l| l.starts_with("sd360: ")), "{e}");
+    errors[0].to_owned()
 }
 
 /// Three 64-row pairs of the test split, rendered once for all tests.
@@ -34,7 +38,19 @@ fn dataset() -> &'static Path {
     DIR.get_or_init(|| {
         let dir = tempfile::tempdir().unwrap();
         let d = dir.path().to_str().unwrap();
-        ok(&sd360(&["synth", "--out", d, "--count", "3", "--height", "64", "--split", "test", "--samples", "1"]));
+        ok(&sd360(&[
+            "synth",
+            "--out",
+            d,
+            "--count",
+            "3",
+            "--height",
+            "64",
+            "--split",
+            "test",
+            "--samples",
+            "1",
+        ]));
         dir
     })
     .path()
@@ -69,7 +85,8 @@ fn report_csv_and_error_maps_are_written_and_well_formed() {
     let (report, csv, maps) = (out.path().join("r.json"), out.path().join("r.csv"), out.path().join("maps"));
     let (d, m) = (dataset().to_str().unwrap(), tiny());
     let (r, c, e) = (report.to_str().unwrap(), csv.to_str().unwrap(), maps.to_str().unwrap());
-    let stdout = ok(&sd360(&eval_args(d, &m, &["--limit", "2", "--report", r, "--csv", c, "--error-maps", e])));
+    let stdout =
+        ok(&sd360(&eval_args(d, &m, &["--limit", "2", "--report", r, "--csv", c, "--error-maps", e])));
 
     let j: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     assert_eq!(j["format"], "sd360-eval-v1");
@@ -131,6 +148,9 @@ fn the_split_folder_itself_gives_the_same_numbers() {
     assert_eq!(a["images"][0]["disp_mae"], b["images"][0]["disp_mae"]);
     assert_eq!(b["dataset"]["given_split_dir"], true);
     assert_eq!(b["dataset"]["split"], "test");
+    // The split folder asked for as another split is ambiguous.
+    let e = fails(&sd360(&eval_args(&split, &m, &["--split", "val"])));
+    assert!(e.contains("split folder") && e.contains("\"val\""), "{e}");
 }
 
 #[test]
@@ -178,7 +198,11 @@ fn bad_input_is_named_in_one_line_and_leaves_no_report() {
     let bottom = data.join("test/image_down/1.png");
     let bytes = std::fs::read(&bottom).unwrap();
     std::fs::write(&bottom, &bytes[..bytes.len() / 2]).unwrap();
-    let e = fails(&sd360(&eval_args(&d, &m, &["--report", &r, "--csv", out.path().join("r.csv").to_str().unwrap()])));
+    let e = fails(&sd360(&eval_args(
+        &d,
+        &m,
+        &["--report", &r, "--csv", out.path().join("r.csv").to_str().unwrap()],
+    )));
     assert!(e.contains("image_down/1.png"), "{e}");
     assert_eq!(std::fs::read_dir(out.path()).unwrap().count(), 0, "nothing may be written");
 }

@@ -1,5 +1,5 @@
-//! `sd360 infer` end to end on the tract backend: the fixture model through the CLI, and the
-//! built-in default model on the example pair.
+//! `sd360 infer` end to end: the fixture model through the CLI on each backend, and the built-in
+//! default model on the example pair.
 
 use sd360_core::io::maps;
 use sd360_core::MapKind;
@@ -18,8 +18,9 @@ fn p(s: &str) -> &Path {
     Path::new(s)
 }
 
-#[test]
-fn fixture_model_through_the_cli_matches_pytorch() {
+/// Runs the fixture pair through the CLI on `backend` and returns the disparity's 99.9 % quantile
+/// of |CLI − PyTorch| and the stderr.
+fn fixture_through_the_cli(backend: &str) -> (f32, String) {
     // The fixture pair was pre-processed exactly as the CLI does (mode "ours", no padding), so the
     // CLI's disparity must match PyTorch's `disparity.npy` to fp32 accuracy, apart from 8-bit PNG
     // input (the PNGs are what the .npy inputs were made from).
@@ -38,8 +39,11 @@ fn fixture_model_through_the_cli_matches_pytorch() {
         &disp,
         p("--threads"),
         p("2"),
+        p("--backend"),
+        p(backend),
     ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert!(o.status.success(), "{stderr}");
     let got = maps::read_map(&disp, MapKind::Disparity).unwrap();
     let file = std::fs::File::open(repo("tests/fixtures/disparity.npy")).unwrap();
     let want: ndarray::ArrayD<f32> = ndarray_npy::ReadNpyExt::read_npy(file).unwrap();
@@ -47,9 +51,38 @@ fn fixture_model_through_the_cli_matches_pytorch() {
     assert_eq!(diffs.len(), want.len());
     diffs.sort_unstable_by(f32::total_cmp);
     let q999 = diffs[(diffs.len() - 1) * 999 / 1000];
-    assert!(q999 < 1e-3, "99.9 % quantile {q999}");
     let depth = maps::read_map(&depth, MapKind::Depth).unwrap();
     assert_eq!(depth, got.disparity_to_depth(0.2));
+    (q999, stderr)
+}
+
+#[test]
+fn fixture_model_through_the_cli_matches_pytorch_on_the_cpu() {
+    let (q999, stderr) = fixture_through_the_cli("cpu");
+    assert!(q999 < 1e-3, "99.9 % quantile {q999}");
+    assert!(stderr.contains("running on tract"), "{stderr}");
+}
+
+#[test]
+fn fixture_model_through_the_cli_matches_pytorch_on_the_gpu() {
+    if std::env::var_os("SD360_SKIP_GPU_TESTS").is_some() {
+        return;
+    }
+    let (q999, stderr) = fixture_through_the_cli("gpu");
+    assert!(q999 < 1e-3, "99.9 % quantile {q999}");
+    assert!(stderr.contains("running on wgpu"), "{stderr}");
+}
+
+/// `auto` takes a hardware GPU when there is one and says why when it falls back to the CPU.
+#[test]
+fn auto_backend_says_what_runs_and_why() {
+    let (q999, stderr) = fixture_through_the_cli("auto");
+    assert!(q999 < 1e-3, "99.9 % quantile {q999}");
+    let on_cpu = stderr.contains("running on tract");
+    assert!(on_cpu || stderr.contains("running on wgpu"), "{stderr}");
+    if on_cpu {
+        assert!(stderr.contains("GPU backend unavailable ("), "no reason given for the CPU: {stderr}");
+    }
 }
 
 #[test]

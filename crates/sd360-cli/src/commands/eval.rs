@@ -16,7 +16,7 @@ const FEW_IMAGES: usize = 20;
 
 pub fn eval(a: &EvalArgs) -> Result<()> {
     check_args(a)?;
-    let mut dataset = Dataset::open(&a.data, &a.split)?;
+    let mut dataset = Dataset::open(&a.data, a.split.as_deref())?;
     if let Some(n) = a.limit {
         dataset.truncate(n);
     }
@@ -28,7 +28,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             sizes.push(hw);
         }
     }
-    let (mut estimator, source) = estimator::build(a.model.as_deref(), a.threads, a.no_wrap)?;
+    let (mut estimator, source) = estimator::build(a.model.as_deref(), a.backend, a.threads, a.no_wrap)?;
     let info = estimator.info.clone();
     let baseline = a.baseline.unwrap_or(info.baseline_m);
     if let Some(b) = dataset.meta_baseline() {
@@ -182,12 +182,16 @@ fn print_summary(a: &EvalArgs, r: &Report) {
     if let Some(note) = &s.resize_note {
         println!("note: {note}");
     }
-    for (what, path) in [("report", &a.report), ("CSV", &a.csv), ("error maps", &a.error_maps)] {
+    for (what, path) in [("report", &a.report), ("CSV", &a.csv)] {
         if let Some(p) = path {
             println!("{what}: {}", p.display());
         }
     }
-    if a.error_maps.is_some() {
-        println!("error maps: |pred - gt| disparity, turbo 0° (blue) to {}° (red), invalid black", a.error_max);
+    if let Some(p) = &a.error_maps {
+        println!(
+            "error maps: {} (|pred - gt| disparity, turbo from 0° blue to {}° red, invalid black)",
+            p.display(),
+            a.error_max
+        );
     }
 }

@@ -55,7 +55,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     if a.top_dir.is_none() {
         single.check()?;
     }
-    let (mut estimator, _) = estimator::build(a.model.as_deref(), a.threads, a.no_wrap)?;
+    let (mut estimator, _) = estimator::build(a.model.as_deref(), a.backend, a.threads, a.no_wrap)?;
     let clouds = CloudOptions { min_range: 0.0, max_range: a.max_range, pole_crop: a.pole_crop };
     match (&a.top_dir, &a.bottom_dir, &a.out_dir) {
         (Some(t), Some(b), Some(o)) => directory(a, &mut estimator, &clouds, t, b, o),

@@ -1,5 +1,6 @@
 //! One module per group of subcommands; each checks its outputs' formats before doing any work.
 
+mod bench;
 mod convert;
 mod estimator;
 mod eval;
@@ -16,6 +17,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Depth(a) => convert::depth(&a),
         Command::Pointcloud(a) => convert::pointcloud(&a),
         Command::Eval(a) => eval::eval(&a),
+        Command::Bench(a) => bench::bench(&a),
+        Command::BenchWorker(a) => bench::worker(&a),
     }
 }
 

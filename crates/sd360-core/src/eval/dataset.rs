@@ -12,6 +12,9 @@ use std::path::{Path, PathBuf};
 
 const FOLDERS: [&str; 3] = ["image_up", "image_down", "disp_up"];
 
+/// The split evaluated when none is named (the paper reports its test split).
+pub const DEFAULT_SPLIT: &str = "test";
+
 /// One pair and its ground truth.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Sample {
@@ -37,17 +40,31 @@ pub struct Dataset {
 }
 
 impl Dataset {
-    /// Lists `<dir>/<split>`; `dir` may also be the split folder itself (it then holds
-    /// `image_up/` and has no `<split>/` below it). Fails, naming the path, on a missing folder,
-    /// an empty split or an image without its bottom image or ground truth.
-    pub fn open(dir: &Path, split: &str) -> Result<Self> {
+    /// Lists `<dir>/<split>` (`split` None: [`DEFAULT_SPLIT`]). `dir` may also be the split
+    /// folder itself, when that is unambiguous: it holds `image_up/`, has no `<split>/` below it,
+    /// and either no split was asked for or the folder has the split's name. Fails, naming the
+    /// path, on a missing folder, an empty split or an image without its bottom image or ground
+    /// truth.
+    pub fn open(dir: &Path, split: Option<&str>) -> Result<Self> {
         if !dir.is_dir() {
             return Err(Error::data(dir, "dataset folder not found"));
         }
-        let below = dir.join(split);
+        let name = split.unwrap_or(DEFAULT_SPLIT);
+        let below = dir.join(name);
+        let folder_name =
+            dir.canonicalize().ok().and_then(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()));
         let (split_dir, given_split_dir) = if below.join("image_up").is_dir() {
             (below, false)
         } else if dir.join("image_up").is_dir() && !below.exists() {
+            if let Some(s) = split.filter(|s| folder_name.as_deref() != Some(*s)) {
+                return Err(Error::data(
+                    dir,
+                    format!(
+                        "this is itself a split folder (it holds image_up), not split {s:?}: give the \
+                         dataset root, or this folder without --split"
+                    ),
+                ));
+            }
             (dir.to_owned(), true)
         } else {
             return Err(Error::data(
@@ -58,7 +75,10 @@ impl Dataset {
         };
         for f in FOLDERS {
             if !split_dir.join(f).is_dir() {
-                return Err(Error::data(split_dir.join(f), "folder not found (the paper's layout needs image_up, image_down, disp_up)"));
+                return Err(Error::data(
+                    split_dir.join(f),
+                    "folder not found (the paper's layout needs image_up, image_down, disp_up)",
+                ));
             }
         }
         let up = split_dir.join("image_up");
@@ -97,10 +117,9 @@ impl Dataset {
             serde_json::from_str(&text)
                 .unwrap_or_else(|e| serde_json::Value::String(format!("unreadable meta.json: {e}")))
         });
-        let split = if given_split_dir {
-            split_dir.file_name().map_or_else(|| split.to_owned(), |n| n.to_string_lossy().into_owned())
-        } else {
-            split.to_owned()
+        let split = match (given_split_dir, folder_name) {
+            (true, Some(f)) => f,
+            _ => name.to_owned(),
         };
         Ok(Self { split_dir, split, given_split_dir, samples, meta })
     }
@@ -227,15 +246,19 @@ mod tests {
         for n in ["10", "2", "1"] {
             write_sample(&split, n, 16, (16, 32));
         }
-        let d = Dataset::open(tmp.path(), "test").unwrap();
+        let d = Dataset::open(tmp.path(), None).unwrap();
         let names: Vec<_> = d.samples.iter().map(|s| s.name.as_str()).collect();
         assert_eq!(names, ["1", "2", "10"]);
         assert!(!d.given_split_dir);
         assert_eq!(d.samples[0].check().unwrap(), (16, 32));
-        let d = Dataset::open(&split, "test").unwrap();
+        let d = Dataset::open(&split, Some("test")).unwrap();
         assert!(d.given_split_dir);
         assert_eq!((d.split.as_str(), d.samples.len()), ("test", 3));
-        let e = Dataset::open(tmp.path(), "val").unwrap_err().to_string();
+        assert!(Dataset::open(&split, None).unwrap().given_split_dir);
+        // A split folder asked for as another split is ambiguous.
+        let e = Dataset::open(&split, Some("val")).unwrap_err().to_string();
+        assert!(e.contains("not split \"val\""), "{e}");
+        let e = Dataset::open(tmp.path(), Some("val")).unwrap_err().to_string();
         assert!(e.contains("val/image_up"), "{e}");
     }
 
@@ -244,14 +267,14 @@ mod tests {
         let tmp = tempfile::tempdir().unwrap();
         write_sample(tmp.path(), "0", 16, (16, 32));
         write_sample(tmp.path(), "1", 16, (8, 16));
-        let d = Dataset::open(tmp.path(), "test").unwrap();
+        let d = Dataset::open(tmp.path(), None).unwrap();
         let e = d.samples[1].check().unwrap_err().to_string();
         assert!(e.contains("disp_up/1.npy") && e.contains("16x8"), "{e}");
         std::fs::write(&d.samples[0].disparity, b"not npy").unwrap();
         let e = d.samples[0].check().unwrap_err().to_string();
         assert!(e.contains("disp_up/0.npy") && e.contains(".npy array"), "{e}");
         std::fs::remove_file(&d.samples[0].bottom).unwrap();
-        let e = Dataset::open(tmp.path(), "test").unwrap_err().to_string();
+        let e = Dataset::open(tmp.path(), None).unwrap_err().to_string();
         assert!(e.contains("image_down/0.png") && e.contains("not found"), "{e}");
     }
 

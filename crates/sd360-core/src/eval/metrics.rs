@@ -177,11 +177,7 @@ impl MetricAverager {
 /// `|pred − gt|` in degrees where the ground truth counts for the disparity metrics, else `None`.
 pub fn disparity_error(pred: &ScalarMap, gt: &ScalarMap) -> Vec<Option<f32>> {
     assert_eq!((pred.height, pred.width), (gt.height, gt.width), "error map of maps of two sizes");
-    pred.data
-        .iter()
-        .zip(&gt.data)
-        .map(|(&p, &g)| disparity_valid(g).then(|| (p - g).abs()))
-        .collect()
+    pred.data.iter().zip(&gt.data).map(|(&p, &g)| disparity_valid(g).then(|| (p - g).abs())).collect()
 }
 
 #[cfg(test)]

@@ -2,7 +2,7 @@
 //! the numbers come from, as JSON (NaN written as `null`) and as CSV (per image). Both files are
 //! written atomically, once every image has been scored.
 
-use super::metrics::{crop_rows, Metrics, MetricAverager, CROP_FRACTION, MAX_DISPARITY_DEG, METRIC_NAMES};
+use super::metrics::{crop_rows, MetricAverager, Metrics, CROP_FRACTION, MAX_DISPARITY_DEG, METRIC_NAMES};
 use super::{Dataset, SampleResult};
 use crate::error::Result;
 use crate::io::write_atomic;
@@ -243,9 +243,8 @@ pub struct Provenance {
 
 impl Provenance {
     pub fn now(command: Vec<String>) -> Self {
-        let secs = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_secs());
+        let secs =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_secs());
         Self {
             sd360_version: env!("CARGO_PKG_VERSION"),
             command,
@@ -334,12 +333,7 @@ fn utc_string(secs: u64) -> String {
     let day = doy - (153 * mp + 2) / 5 + 1;
     let month = if mp < 10 { mp + 3 } else { mp - 9 };
     let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
+    format!("{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z", rem / 3600, rem % 3600 / 60, rem % 60)
 }
 
 #[cfg(test)]

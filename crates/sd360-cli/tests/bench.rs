@@ -1,0 +1,54 @@
+//! `sd360 bench` on the fixture model, CPU backend only, no Python: the JSON report's figures.
+
+use sd360_core::serde_json::{self, Value};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
+}
+
+#[test]
+fn bench_fixture_model_on_the_cpu() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("out.json");
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .args(["bench", "--model"])
+        .arg(repo("tests/fixtures/tiny.onnx"))
+        .args(["--runs", "2", "--warmup", "0", "--no-python", "--backends", "cpu", "--threads", "2", "--json"])
+        .arg(&json)
+        .output()
+        .expect("run sd360");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("sd360 cpu network") && stdout.contains("load average"), "{stdout}");
+
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["format"], "sd360-bench-v1");
+    let rows = report["rows"].as_array().unwrap();
+    let engines: Vec<&str> = rows.iter().map(|r| r["engine"].as_str().unwrap()).collect();
+    assert_eq!(engines, ["sd360 cpu network", "sd360 cpu estimate"]);
+    for r in rows {
+        let [median, min, max] = ["median_s", "min_s", "max_s"].map(|k| r[k].as_f64().unwrap());
+        assert!(min > 0.0 && min <= median && median <= max, "{r}");
+        assert!(r["peak_mib"].as_f64().unwrap() > 0.0, "{r}");
+        assert_eq!(r["image_hw"], serde_json::json!([64, 128]));
+        assert!(r["time_ratio"].is_null() && r["error"].is_null(), "{r}");
+    }
+    let w = &report["workers"][0];
+    assert_eq!(w["network"]["times_s"].as_array().unwrap().len(), 2);
+    assert!(w["describe"].as_str().unwrap().contains("tract"));
+    assert_eq!(w["disparity"]["finite"], true);
+    assert!(report["python"].is_null());
+}
+
+#[test]
+fn bench_rejects_bad_arguments() {
+    let run = |args: &[&str]| Command::new(env!("CARGO_BIN_EXE_sd360")).args(args).output().unwrap();
+    let o = run(&["bench", "--sizes", "100", "--no-python"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("multiple of 16"));
+    let o = run(&["bench", "--runs", "0", "--no-python"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains("--runs"));
+    let o = run(&["bench", "--json", "out.txt", "--no-python"]);
+    assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(".json"));
+}
