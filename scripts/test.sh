@@ -5,5 +5,5 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo build --workspace --locked
-cargo test --workspace --locked
+NODEVICE_SELECT=1 cargo test --workspace --locked
 SD360_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/sd360" .venv/bin/python -m pytest -q tests/python python-export/tests

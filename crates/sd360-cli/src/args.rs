@@ -74,9 +74,8 @@ pub struct EvalArgs {
     /// Split to evaluate [default: test, or the split folder given as --data].
     #[arg(long)]
     pub split: Option<String>,
-    /// Model file exported by python-export (default: the model built into the binary).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+    #[command(flatten)]
+    pub run: RunArgs,
     /// Only the first N images (in the trainer's order: numeric names numerically).
     #[arg(long)]
     pub limit: Option<usize>,
@@ -96,7 +95,15 @@ pub struct EvalArgs {
     /// Print one line per image (by default only when there are at most 20).
     #[arg(long)]
     pub per_image: bool,
-    /// Camera baseline in metres for the depth metrics (default: the model's).
+}
+
+/// How a model is loaded and run; shared by `infer` and `eval` so both run a model the same way.
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Model file exported by python-export (default: the model built into the binary).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Camera baseline in metres, for depth (default: the model's).
     #[arg(long)]
     pub baseline: Option<f64>,
     /// Where the network runs: auto = our GPU kernels on a hardware GPU, else the CPU.
@@ -148,21 +155,8 @@ pub struct InferArgs {
     #[arg(long, default_value = "exr")]
     pub format: MapFormat,
 
-    /// Model file exported by python-export (default: the model built into the binary).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
-    /// Camera baseline in metres (default: the model's).
-    #[arg(long)]
-    pub baseline: Option<f64>,
-    /// Where the network runs: auto = our GPU kernels on a hardware GPU, else the CPU.
-    #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
-    pub backend: BackendArg,
-    /// CPU threads (0 = one per core).
-    #[arg(long, default_value_t = 0)]
-    pub threads: usize,
-    /// Do not wrap the image around at its left/right edges (repeat the border columns instead).
-    #[arg(long)]
-    pub no_wrap: bool,
+    #[command(flatten)]
+    pub run: RunArgs,
     /// Points farther than this are left out of point clouds, metres.
     #[arg(long, default_value_t = 50.0)]
     pub max_range: f32,

@@ -39,7 +39,7 @@ fn bench_fixture_model_on_the_cpu() {
     assert_eq!(w["network"]["times_s"].as_array().unwrap().len(), 2);
     assert!(w["describe"].as_str().unwrap().contains("tract"));
     assert_eq!(w["disparity"]["finite"], true);
-    assert!(report["python"].is_null());
+    assert_eq!(report["python"], serde_json::json!([]), "no Python run");
 }
 
 #[test]

@@ -67,3 +67,16 @@ fn splitting_large_volumes_gives_the_same_result() {
     eprintln!("split vs whole: cost rel max {cmax:.2e}, disparity max {dmax:.2e} deg");
     assert!(cmax < 1e-5 && dmax < 1e-3, "splitting changed the result");
 }
+
+/// A device too small for the model is an error naming the problem, not a panic.
+#[test]
+fn a_device_too_small_for_the_model_is_an_error() {
+    if skip() {
+        return;
+    }
+    let model = Model::from_path(&fixture("tiny.onnx")).unwrap();
+    let options = GpuOptions { allow_software: true, max_binding_bytes: Some(4 << 10) };
+    let e = WgpuBackend::new(&model, &options).err().expect("4 KiB bindings cannot hold the fixture's layers").to_string();
+    eprintln!("{e}");
+    assert!(e.contains("tiny.onnx") && e.contains("binding"), "{e}");
+}

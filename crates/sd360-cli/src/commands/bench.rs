@@ -237,7 +237,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         _ => PathBuf::from("python3"),
     });
     let models_needed = a.model.as_ref().map_or(a.sizes.len(), |_| 1);
-    let steps = usize::from(use_python) * 2 + models_needed * backends.len();
+    let steps = usize::from(use_python) * (1 + models_needed) + models_needed * backends.len();
     let bar = ProgressBar::new(steps as u64).with_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} [{elapsed_precise}] {prefix} {wide_msg}")
             .expect("progress template"),
@@ -254,7 +254,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         })?;
         if use_python {
             bar.set_prefix("exporting the models (python)");
-            let report = run_python(a, &python, root.as_deref(), cache, true, &bar).context(
+            let report = run_python(a, &a.sizes, &python, root.as_deref(), cache, true, &bar).context(
                 "python-export could not build the benchmark models (--model FILE --no-python runs without Python)",
             )?;
             bar.inc(1);
@@ -298,7 +298,53 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
     let mut workers = Vec::new();
     let mut rows = Vec::new();
     let mut failures = 0;
+    let mut python_reports: Vec<Value> = Vec::new();
     for m in &models {
+        // PyTorch and onnxruntime on this size first, each engine in its own process, so the
+        // baseline is measured next to our backends (the load of these machines drifts).
+        if use_python {
+            bar.set_prefix(format!("{}x{} PyTorch and onnxruntime (python)", m.image_hw[0], m.image_hw[1]));
+            bar.set_message("");
+            let cache = cache.as_deref().expect("checked above");
+            match run_python(a, &[m.image_hw[0]], &python, root.as_deref(), cache, false, &bar) {
+                Ok(report) => {
+                    for r in report["results"].as_array().into_iter().flatten() {
+                        let name = r["engine"].as_str().unwrap_or("?");
+                        let engine =
+                            PYTHON_ENGINES.iter().find(|(k, _)| *k == name).map_or(name, |(_, l)| l).to_owned();
+                        let error = r["error"].as_str().map(str::to_owned);
+                        failures += usize::from(error.is_some());
+                        rows.push(Row {
+                            image_hw: m.image_hw,
+                            input_hw: m.input_hw,
+                            engine,
+                            median: r["median_s"].as_f64(),
+                            min: r["min_s"].as_f64().unwrap_or(f64::NAN),
+                            max: r["max_s"].as_f64().unwrap_or(f64::NAN),
+                            peak_mib: r["peak_mib"].as_f64(),
+                            error,
+                        });
+                        bar.suspend(|| {
+                            eprintln!(
+                                "sd360 bench: {}x{} {name}: median {:.3} s, peak {:.0} MiB",
+                                m.image_hw[0],
+                                m.image_hw[1],
+                                r["median_s"].as_f64().unwrap_or(f64::NAN),
+                                r["peak_mib"].as_f64().unwrap_or(f64::NAN)
+                            )
+                        });
+                    }
+                    python_reports.push(report);
+                }
+                Err(e) => {
+                    failures += 1;
+                    let message = format!("{e:#}");
+                    bar.suspend(|| eprintln!("sd360 bench: the Python timings failed: {message}"));
+                    notes.push(format!("Python timings at {} rows failed: {message}", m.image_hw[0]));
+                }
+            }
+            bar.inc(1);
+        }
         for &b in &backends {
             let label = format!("{}x{} {}", m.image_hw[0], m.image_hw[1], backend_name(b));
             bar.set_prefix(label.clone());
@@ -365,42 +411,6 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         }
     }
 
-    // PyTorch and onnxruntime, each engine x size in its own process.
-    let mut python_report = Value::Null;
-    if use_python {
-        bar.set_prefix("PyTorch and onnxruntime (python)");
-        bar.set_message("");
-        match run_python(a, &python, root.as_deref(), cache.as_deref().expect("checked above"), false, &bar) {
-            Ok(report) => {
-                for r in report["results"].as_array().into_iter().flatten() {
-                    let h = r["height"].as_u64().unwrap_or(0) as usize;
-                    let Some(m) = models.iter().find(|m| m.image_hw[0] == h) else { continue };
-                    let name = r["engine"].as_str().unwrap_or("?");
-                    let engine = PYTHON_ENGINES.iter().find(|(k, _)| *k == name).map_or(name, |(_, l)| l).to_owned();
-                    let error = r["error"].as_str().map(str::to_owned);
-                    failures += usize::from(error.is_some());
-                    rows.push(Row {
-                        image_hw: m.image_hw,
-                        input_hw: m.input_hw,
-                        engine,
-                        median: r["median_s"].as_f64(),
-                        min: r["min_s"].as_f64().unwrap_or(f64::NAN),
-                        max: r["max_s"].as_f64().unwrap_or(f64::NAN),
-                        peak_mib: r["peak_mib"].as_f64(),
-                        error,
-                    });
-                }
-                python_report = report;
-            }
-            Err(e) => {
-                failures += 1;
-                let message = format!("{e:#}");
-                bar.suspend(|| eprintln!("sd360 bench: the Python timings failed: {message}"));
-                notes.push(format!("Python timings failed: {message}"));
-            }
-        }
-        bar.inc(1);
-    }
     bar.finish_and_clear();
     let load_after = load_average();
 
@@ -442,7 +452,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         "verdict": verdict,
         "workers": workers,
         "python_models": python_models,
-        "python": python_report,
+        "python": python_reports,
         "notes": notes,
         "wall_s": wall.elapsed().as_secs_f64(),
     });
@@ -522,9 +532,10 @@ fn repo_root() -> Option<PathBuf> {
     is_root(&built).then(|| built.canonicalize().unwrap_or(built))
 }
 
-/// `python -m sd360_torch bench` (only the export with `prepare_only`); its JSON report.
+/// `python -m sd360_torch bench` at `sizes` (only the export with `prepare_only`); its JSON report.
 fn run_python(
     a: &BenchArgs,
+    sizes: &[usize],
     python: &Path,
     root: Option<&Path>,
     cache: &Path,
@@ -535,7 +546,7 @@ fn run_python(
     std::fs::create_dir_all(cache).with_context(|| format!("{}: cannot create", cache.display()))?;
     let cache = cache.canonicalize().unwrap_or_else(|_| cache.to_owned());
     let out = cache.join(format!(".python-report-{}.json", std::process::id()));
-    let sizes: Vec<String> = a.sizes.iter().map(|h| h.to_string()).collect();
+    let sizes: Vec<String> = sizes.iter().map(|h| h.to_string()).collect();
     let mut cmd = Command::new(python);
     let pythonpath = match std::env::var_os("PYTHONPATH") {
         Some(p) if !p.is_empty() => {
@@ -691,7 +702,8 @@ fn print_table(a: &BenchArgs, rows: &[Row], ratios: &[(Option<f64>, Option<f64>)
             }
         }
     }
-    for r in report["python"]["results"].as_array().into_iter().flatten() {
+    let python = report["python"].as_array().into_iter().flatten();
+    for r in python.flat_map(|p| p["results"].as_array().into_iter().flatten()) {
         if let Some(l) = r["label"].as_str() {
             let line = l.to_owned();
             if !engines.contains(&line) {

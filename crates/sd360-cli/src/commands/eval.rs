@@ -28,20 +28,20 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             sizes.push(hw);
         }
     }
-    let (mut estimator, source) = estimator::build(a.model.as_deref(), a.backend, a.threads, a.no_wrap)?;
+    let (mut estimator, source) = estimator::build(&a.run)?;
     let info = estimator.info.clone();
-    let baseline = a.baseline.unwrap_or(info.baseline_m);
+    let baseline = a.run.baseline.unwrap_or(info.baseline_m);
     if let Some(b) = dataset.meta_baseline() {
         if (b - baseline).abs() > 1e-9 {
             eprintln!(
                 "sd360: warning: {} records a {b} m baseline; the depth metrics use {baseline} m{}",
                 dataset.split_dir.join("meta.json").display(),
-                if a.baseline.is_some() { "" } else { " (the model's; --baseline to change)" }
+                if a.run.baseline.is_some() { "" } else { " (the model's; --baseline to change)" }
             );
         }
     }
-    let padding = if a.no_wrap { Padding::Edge } else { Padding::Wrap };
-    let settings = Settings::new(&info, &dataset, &sizes, padding, baseline, a.baseline.is_some());
+    let padding = if a.run.no_wrap { Padding::Edge } else { Padding::Wrap };
+    let settings = Settings::new(&info, &dataset, &sizes, padding, baseline, a.run.baseline.is_some());
     if let Some(note) = &settings.resize_note {
         eprintln!("sd360: {note}");
     }
@@ -83,7 +83,7 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
 }
 
 fn check_args(a: &EvalArgs) -> Result<()> {
-    if let Some(b) = a.baseline {
+    if let Some(b) = a.run.baseline {
         if !(b.is_finite() && b > 0.0) {
             bail!("--baseline must be a positive number of metres, got {b}");
         }

@@ -41,7 +41,7 @@ impl Targets {
 }
 
 pub fn infer(a: &InferArgs) -> Result<()> {
-    if let Some(b) = a.baseline {
+    if let Some(b) = a.run.baseline {
         if !(b.is_finite() && b > 0.0) {
             bail!("--baseline must be a positive number of metres, got {b}");
         }
@@ -55,13 +55,13 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     if a.top_dir.is_none() {
         single.check()?;
     }
-    let (mut estimator, _) = estimator::build(a.model.as_deref(), a.backend, a.threads, a.no_wrap)?;
+    let (mut estimator, _) = estimator::build(&a.run)?;
     let clouds = CloudOptions { min_range: 0.0, max_range: a.max_range, pole_crop: a.pole_crop };
     match (&a.top_dir, &a.bottom_dir, &a.out_dir) {
         (Some(t), Some(b), Some(o)) => directory(a, &mut estimator, &clouds, t, b, o),
         _ => {
             let (top, bottom) = (a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap());
-            pair(&mut estimator, a.baseline, &clouds, top, bottom, &single)
+            pair(&mut estimator, a.run.baseline, &clouds, top, bottom, &single)
         }
     }
 }
@@ -141,7 +141,7 @@ fn directory(
         bar.set_message(stem.to_string());
         let bottom = bottom_dir.join(name);
         let result = if bottom.is_file() {
-            pair(estimator, a.baseline, clouds, top, &bottom, &targets)
+            pair(estimator, a.run.baseline, clouds, top, &bottom, &targets)
         } else {
             Err(anyhow::anyhow!("{}: no bottom image for {}", bottom.display(), top.display()))
         };

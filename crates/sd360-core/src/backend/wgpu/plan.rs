@@ -99,13 +99,13 @@ impl Plan {
         let bytes = dims.iter().product::<usize>() as u64 * 4;
         if bytes > self.gpu.limits.max_buffer_size {
             return Err(Error::Invalid(format!(
-                "tensor {label} {dims:?} needs {} MiB, more than the largest buffer {} allows ({} MiB)",
-                bytes >> 20,
+                "tensor {label} {dims:?} needs {}, more than the largest buffer {} allows ({})",
+                human_bytes(bytes),
                 self.gpu.describe(),
-                self.gpu.limits.max_buffer_size >> 20
+                human_bytes(self.gpu.limits.max_buffer_size)
             )));
         }
-        self.gpu.checked(&format!("allocating {label} ({} MiB)", bytes >> 20), || GpuTensor::new(&self.gpu.device, label, dims))
+        self.gpu.checked(&format!("allocating {label} ({})", human_bytes(bytes)), || GpuTensor::new(&self.gpu.device, label, dims))
     }
 
     /// Uploads constant floats (weights, biases) once.
@@ -140,9 +140,9 @@ impl Plan {
         let size = (start + len * 4 - aligned).next_multiple_of(4).max(4);
         if size > self.max_binding_bytes() {
             return Err(Error::Invalid(format!(
-                "a binding of {} MiB exceeds the device's {} MiB storage binding limit (the op must split it)",
-                size >> 20,
-                self.max_binding_bytes() >> 20
+                "a binding of {} exceeds the device's storage binding limit of {}",
+                human_bytes(size as u64),
+                human_bytes(self.max_binding_bytes() as u64)
             )));
         }
         Ok((aligned as u64, size as u64, ((start - aligned) / 4) as u32))
@@ -240,5 +240,15 @@ impl Plan {
     /// Writes host floats into a tensor (network inputs).
     pub fn write(&self, tensor: &GpuTensor, offset: usize, data: &[f32]) {
         self.gpu.queue.write_buffer(&tensor.buffer, offset as u64 * 4, bytemuck::cast_slice(data));
+    }
+}
+
+/// `1.5 MiB`, `12 KiB`, `3 bytes`: sizes in messages.
+pub fn human_bytes(bytes: u64) -> String {
+    match bytes {
+        b if b >= 1 << 30 => format!("{:.1} GiB", b as f64 / (1u64 << 30) as f64),
+        b if b >= 1 << 20 => format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64),
+        b if b >= 1 << 10 => format!("{:.1} KiB", b as f64 / 1024.0),
+        b => format!("{b} bytes"),
     }
 }

@@ -3,7 +3,7 @@
 //! (replicate padding in rows at every step, so the levels are applied in sequence, never as one
 //! composed kernel). Drives `shaders/lcv.wgsl`.
 
-use super::super::plan::{Binding, Plan};
+use super::super::plan::{human_bytes, Binding, Plan};
 use super::super::tensor::{GpuTensor, MapView};
 use crate::error::{Error, Result};
 use std::sync::Arc;
@@ -68,9 +68,9 @@ impl Lcv {
         let level = shifted.level_len();
         if levels > 1 && 2 * level > plan.max_binding_floats() {
             return Err(Error::Invalid(format!(
-                "{label}: two LCV levels of [{c}, {h}, {w}] ({} MiB) exceed the device's {} MiB storage binding limit",
-                (2 * level * 4) >> 20,
-                plan.max_binding_bytes() >> 20
+                "{label}: two LCV levels of [{c}, {h}, {w}] ({}) exceed the device's storage binding limit of {}",
+                human_bytes((2 * level * 4) as u64),
+                human_bytes(plan.max_binding_bytes() as u64)
             )));
         }
         let tiles_x = w.div_ceil(TILE_COLS);

@@ -2,7 +2,7 @@
 //! to `[B][H][W]` (align_corners = False), softmax over the B bins, disparity `Σ_k p_k · k · bin_deg`,
 //! all in one kernel (`shaders/regress.wgsl`) so the upsampled volume is never stored.
 
-use super::super::plan::{Binding, Plan};
+use super::super::plan::{human_bytes, Binding, Plan};
 use super::super::tensor::GpuTensor;
 use crate::error::{Error, Result};
 use std::sync::Arc;
@@ -111,10 +111,10 @@ impl Regress {
         for (what, t) in [("cost", cost), ("disparity", disparity)] {
             if t.len() > plan.max_binding_floats() {
                 return Err(Error::Invalid(format!(
-                    "{label}: the {what} {:?} ({} MiB) exceeds the device's {} MiB storage binding limit",
+                    "{label}: the {what} {:?} ({}) exceeds the device's storage binding limit of {}",
                     t.dims,
-                    (t.len() * 4) >> 20,
-                    plan.max_binding_bytes() >> 20
+                    human_bytes((t.len() * 4) as u64),
+                    human_bytes(plan.max_binding_bytes() as u64)
                 )));
             }
         }
