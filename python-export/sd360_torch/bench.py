@@ -29,6 +29,8 @@ from pathlib import Path
 
 BENCH_FORMAT = "sd360-bench-python-v1"
 ENGINES = ("torch_fp32", "torch_bf16", "onnxruntime")
+# Timed only where PyTorch sees a CUDA device: the reference for the wgpu backend on the same card.
+CUDA_ENGINE = "torch_cuda"
 BASELINE_ENGINE = "torch_fp32"
 
 
@@ -135,7 +137,24 @@ def worker(engine: str, directory: str | Path, runs: int, warmup: int, threads: 
     arrays = dict(np.load(d / "inputs.npz"))
     h, w = arrays["top"].shape[-2:]
     tag = f"{engine} {h}x{w}"
-    if engine in ("torch_fp32", "torch_bf16"):
+    if engine == CUDA_ENGINE:
+        import torch
+
+        from sd360_torch.checkpoint import load_weights
+
+        model, _ = load_weights(d / "weights.pt")
+        model = model.cuda().eval()
+        args = tuple(torch.from_numpy(arrays[k]).cuda() for k in ("top", "bottom", "polar"))
+
+        def run():
+            with torch.inference_mode():
+                disp, _cost = model(*args, return_cost=True)
+                out = disp.float().cpu().numpy()  # the copy back waits for the GPU
+            return out
+
+        label = f"PyTorch {torch.__version__} CUDA fp32 on {torch.cuda.get_device_name()}"
+        used_threads = None
+    elif engine in ("torch_fp32", "torch_bf16"):
         import contextlib
 
         import torch
@@ -171,7 +190,7 @@ def worker(engine: str, directory: str | Path, runs: int, warmup: int, threads: 
         label = f"onnxruntime {ort.__version__} CPU EP, " + (f"{threads} threads" if threads else "default threads")
         used_threads = threads or None
     else:
-        raise ValueError(f"unknown engine {engine!r}; expected one of {ENGINES}")
+        raise ValueError(f"unknown engine {engine!r}; expected one of {ENGINES + (CUDA_ENGINE,)}")
 
     rss_setup = vm_hwm_mib()
     disp = None
@@ -197,7 +216,7 @@ def _worker_main(argv: list[str]) -> None:
 
     p = argparse.ArgumentParser(prog="bench.py --worker")
     p.add_argument("--worker", action="store_true", required=True)
-    p.add_argument("--engine", choices=ENGINES, required=True)
+    p.add_argument("--engine", choices=ENGINES + (CUDA_ENGINE,), required=True)
     p.add_argument("--dir", required=True)
     p.add_argument("--runs", type=int, default=3)
     p.add_argument("--warmup", type=int, default=1)
@@ -246,6 +265,8 @@ def run_bench(sizes: list[int], *, runs: int = 3, warmup: int = 1, seed: int = 0
     log = lambda s: print(s, file=sys.stderr, flush=True)
     if runs < 1 or warmup < 0:
         raise ValueError("need runs >= 1 and warmup >= 0")
+    if engines == ENGINES and torch.cuda.is_available():
+        engines = ENGINES + (CUDA_ENGINE,)
     models, results = [], []
     for h in sizes:
         models.append(prepare(h, seed, cache, width_div=width_div, max_blocks=max_blocks,

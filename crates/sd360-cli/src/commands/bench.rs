@@ -24,8 +24,13 @@ use std::time::{Duration, Instant};
 
 const REPORT_FORMAT: &str = "sd360-bench-v1";
 /// The Python engines, in table order, with their labels; the first is the baseline.
-const PYTHON_ENGINES: [(&str, &str); 3] =
-    [("torch_fp32", "PyTorch fp32"), ("torch_bf16", "PyTorch bf16 autocast"), ("onnxruntime", "onnxruntime")];
+/// `torch_cuda` appears only where PyTorch sees a CUDA device (the reference for the wgpu backend).
+const PYTHON_ENGINES: [(&str, &str); 4] = [
+    ("torch_fp32", "PyTorch fp32"),
+    ("torch_bf16", "PyTorch bf16 autocast"),
+    ("onnxruntime", "onnxruntime"),
+    ("torch_cuda", "PyTorch CUDA fp32"),
+];
 /// The bar for our CPU path at 512 rows (the paper's 512x1024), MiB.
 const MEMORY_BAR_MIB: f64 = 1024.0;
 
