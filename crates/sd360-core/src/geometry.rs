@@ -101,15 +101,21 @@ pub fn theta_of(dir: DVec3) -> f64 {
     angles_of(dir).0 + PI / 2.0
 }
 
+/// Paper Eq. 1 as it stands, `B·(sin θ / tan d + cos θ)` for `d > 0` degrees (any sign or size of
+/// the result; the evaluation keeps negative depths as the reference does), 0 for `d ≤ 0` or NaN.
+pub fn eq1_depth(theta: f64, disparity_deg: f64, baseline: f64) -> f64 {
+    if disparity_deg > 0.0 {
+        baseline * (theta.sin() / disparity_deg.to_radians().tan() + theta.cos())
+    } else {
+        0.0
+    }
+}
+
 /// Depth (metres, along the top ray) from a disparity in degrees at polar angle `theta` (paper Eq. 1):
 /// `depth = B (sin θ / tan d + cos θ)`. Returns 0 (invalid) for a disparity that is not finite and
 /// positive, and for a geometrically impossible (non-positive or non-finite) depth.
 pub fn disparity_to_depth(theta: f64, disparity_deg: f64, baseline: f64) -> f64 {
-    if !(disparity_deg.is_finite() && disparity_deg > 0.0) {
-        return 0.0;
-    }
-    let d = disparity_deg.to_radians();
-    let depth = baseline * (theta.sin() / d.tan() + theta.cos());
+    let depth = eq1_depth(theta, disparity_deg, baseline);
     if depth.is_finite() && depth > 0.0 {
         depth
     } else {

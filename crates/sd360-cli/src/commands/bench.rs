@@ -156,21 +156,10 @@ fn mean_std(v: &[f32]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-fn median(v: &[f64]) -> f64 {
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let n = s.len();
-    if n % 2 == 1 {
-        s[n / 2]
-    } else {
-        0.5 * (s[n / 2 - 1] + s[n / 2])
-    }
-}
-
 fn summary(times: &[f64]) -> Value {
     json!({
         "times_s": times,
-        "median_s": median(times),
+        "median_s": sd360_core::eval::report::median(times),
         "min_s": times.iter().copied().fold(f64::INFINITY, f64::min),
         "max_s": times.iter().copied().fold(f64::NEG_INFINITY, f64::max),
     })

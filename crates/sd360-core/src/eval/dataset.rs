@@ -5,6 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::io::color::{self, ColorImage};
+use crate::io::maps;
 use crate::map::ScalarMap;
 use ndarray::{Array2, Array3, Axis};
 use ndarray_npy::ReadNpyExt;
@@ -176,23 +177,13 @@ fn image_size(path: &Path) -> Result<(usize, usize)> {
 /// metrics' masks would exclude anyway.
 pub fn read_ground_truth(path: &Path) -> Result<ScalarMap> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let array: Array2<f32> = if let Ok(a) = Array2::<f32>::read_npy(&bytes[..]) {
-        a
-    } else if let Ok(a) = Array2::<f64>::read_npy(&bytes[..]) {
-        a.mapv(|v| v as f32)
-    } else if let Ok(a) = Array3::<f32>::read_npy(&bytes[..]) {
-        first_channel(a, path)?
-    } else {
-        match Array3::<f64>::read_npy(&bytes[..]) {
-            Ok(a) => first_channel(a.mapv(|v| v as f32), path)?,
-            Err(e) => {
-                return Err(Error::data(
-                    path,
-                    format!("not a float32/float64 H x W (or H x W x C) .npy array ({e})"),
-                ))
-            }
-        }
-    };
+    if let Ok(map) = maps::decode_npy(path, &bytes) {
+        return Ok(map);
+    }
+    let array = Array3::<f32>::read_npy(&bytes[..])
+        .or_else(|_| Array3::<f64>::read_npy(&bytes[..]).map(|a| a.mapv(|v| v as f32)))
+        .map_err(|e| Error::data(path, format!("not a float32/float64 H x W (or H x W x C) .npy array ({e})")))?;
+    let array = first_channel(array, path)?;
     let (h, w) = array.dim();
     Ok(ScalarMap::new(h, w, array.iter().copied().collect()))
 }

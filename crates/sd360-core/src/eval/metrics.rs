@@ -32,15 +32,8 @@ pub fn crop_rows(height: usize) -> usize {
     (CROP_FRACTION * height as f64).round_ties_even() as usize
 }
 
-/// Paper Eq. 1 as the metrics use it: `B·(sin θ / tan d + cos θ)` for `d > 0` (any sign or size
-/// of the result), 0 for `d ≤ 0` or NaN.
-pub fn eq1_depth(theta: f64, disparity_deg: f64, baseline: f64) -> f64 {
-    if disparity_deg > 0.0 {
-        baseline * (theta.sin() / disparity_deg.to_radians().tan() + theta.cos())
-    } else {
-        0.0
-    }
-}
+/// The metrics use Eq. 1 unclamped (negative depths near the north pole count, as in Python).
+pub use crate::geometry::eq1_depth;
 
 /// The four figures of one image (or their dataset means). NaN: no valid pixel.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

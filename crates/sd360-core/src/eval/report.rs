@@ -86,14 +86,9 @@ impl Evaluation {
     }
 
     pub fn timing(&self, wall_s: f64) -> Timing {
-        let mut s: Vec<f64> = self.images.iter().map(|i| i.seconds).collect();
-        s.sort_unstable_by(f64::total_cmp);
+        let s: Vec<f64> = self.images.iter().map(|i| i.seconds).collect();
         let n = s.len();
-        let median = match n {
-            0 => f64::NAN,
-            _ if n % 2 == 1 => s[n / 2],
-            _ => 0.5 * (s[n / 2 - 1] + s[n / 2]),
-        };
+        let median = median(&s);
         let total: f64 = s.iter().sum();
         Timing {
             pairs: n,
@@ -309,6 +304,18 @@ pub fn csv_text(images: &[ImageRecord]) -> String {
 pub fn write_csv(path: &Path, images: &[ImageRecord]) -> Result<()> {
     let text = csv_text(images);
     write_atomic(path, |w| w.write_all(text.as_bytes()))
+}
+
+/// The median (mean of the middle two for an even count); NaN for no values.
+pub fn median(values: &[f64]) -> f64 {
+    let mut s = values.to_vec();
+    s.sort_unstable_by(f64::total_cmp);
+    let n = s.len();
+    match n {
+        0 => f64::NAN,
+        _ if n % 2 == 1 => s[n / 2],
+        _ => 0.5 * (s[n / 2 - 1] + s[n / 2]),
+    }
 }
 
 fn csv_field(s: &str) -> String {

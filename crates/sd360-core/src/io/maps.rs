@@ -42,7 +42,7 @@ pub fn read_map(path: &Path, kind: MapKind) -> Result<ScalarMap> {
     match extension(path).as_str() {
         "exr" => read_exr(path, bytes),
         "png" => read_png16(path, &bytes, kind),
-        _ => read_npy(path, &bytes),
+        _ => decode_npy(path, &bytes),
     }
 }
 
@@ -52,7 +52,8 @@ fn write_npy(path: &Path, map: &ScalarMap) -> Result<()> {
     write_atomic(path, |w| array.write_npy(w).map_err(std::io::Error::other))
 }
 
-fn read_npy(path: &Path, bytes: &[u8]) -> Result<ScalarMap> {
+/// A float32 or float64 `H x W` .npy file's bytes as a map; `path` names it in errors.
+pub(crate) fn decode_npy(path: &Path, bytes: &[u8]) -> Result<ScalarMap> {
     let array = match Array2::<f32>::read_npy(bytes) {
         Ok(a) => a,
         Err(first) => Array2::<f64>::read_npy(bytes)

@@ -97,12 +97,15 @@ impl<'g> Weights<'g> {
         self.resolve(name).is_some()
     }
 
+    /// The stored name of a parameter that must exist.
+    fn stored(&self, name: &str) -> Result<&'g str> {
+        self.resolve(name)
+            .ok_or_else(|| self.error(format!("model has no weight {name}: not an sd360 network of this layout")))
+    }
+
     /// A float tensor by parameter name.
     pub fn tensor(&self, name: &str) -> Result<Tensor> {
-        let stored = self
-            .resolve(name)
-            .ok_or_else(|| self.error(format!("model has no weight {name}: not an sd360 network of this layout")))?;
-        self.read(stored)
+        self.read(self.stored(name)?)
     }
 
     fn read(&self, stored: &str) -> Result<Tensor> {
@@ -134,16 +137,14 @@ impl<'g> Weights<'g> {
 
     /// The convolution whose weight is the parameter `name`, with a following BatchNorm folded in.
     pub fn conv(&self, name: &str) -> Result<ConvLayer> {
-        let stored = self
-            .resolve(name)
-            .ok_or_else(|| self.error(format!("model has no weight {name}: not an sd360 network of this layout")))?;
+        let stored = self.stored(name)?;
         let node = self
             .consumers
             .get(stored)
             .and_then(|c| c.iter().find(|n| matches!(n.op(), "Conv" | "ConvTranspose") && n.input.get(1).map(String::as_str) == Some(stored)))
             .ok_or_else(|| self.error(format!("weight {name} does not feed a convolution")))?;
         let transposed = node.op() == "ConvTranspose";
-        let mut weight = self.read(stored)?;
+        let weight = self.read(stored)?;
         let spatial = weight.dims.len().saturating_sub(2);
         if spatial == 0 {
             return Err(self.error(format!("weight {name} has shape {:?}, not a convolution kernel", weight.dims)));
@@ -170,9 +171,8 @@ impl<'g> Weights<'g> {
             dilations: ints("dilations", 1),
             output_padding: if transposed { ints("output_padding", 0) } else { vec![0; spatial] },
             group,
-            weight: Tensor { dims: Vec::new(), data: Vec::new() },
+            weight,
         };
-        std::mem::swap(&mut layer.weight, &mut weight);
         let out = layer.out_channels();
         layer.bias = match node.input.get(2).filter(|s| !s.is_empty()) {
             Some(b) => self.read(b)?.data,

@@ -351,15 +351,13 @@ impl Network {
                 polar,
                 disparity,
                 cost: cost3,
-                activation_bytes: 0,
+                activation_bytes: b.pool.allocated_bytes,
             })
         })();
-        let mut net = result.map_err(|e| match e {
+        result.map_err(|e| match e {
             Error::Invalid(m) => Error::data(&model.source, m),
             other => other,
-        })?;
-        net.activation_bytes = b.pool.allocated_bytes;
-        Ok(net)
+        })
     }
 }
 
