@@ -155,7 +155,8 @@ impl<'g> Weights<'g> {
                 _ => vec![default; if key == "pads" { 2 * spatial } else { spatial }],
             }
         };
-        if node.attribute("auto_pad").is_some_and(|a| a.i.is_some()) {
+        // A string attribute; "NOTSET" (what the exporter writes) means the explicit pads hold.
+        if node.attribute("auto_pad").and_then(|a| a.s.as_deref()).is_some_and(|v| !v.is_empty() && v != b"NOTSET") {
             return Err(self.error(format!("convolution {name} uses auto_pad, which sd360 graphs never do")));
         }
         let group = node.attribute("group").and_then(|a| a.i).unwrap_or(1).max(1) as usize;
@@ -251,5 +252,69 @@ impl Weights<'_> {
             return Err(self.error("shift filter differs between channels; the LCV shares one filter".to_string()));
         }
         Ok(taps)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::proto::AttributeProto;
+
+    fn tensor(name: &str, dims: &[i64], data: &[f32]) -> TensorProto {
+        TensorProto {
+            dims: dims.to_vec(),
+            data_type: Some(DATA_TYPE_FLOAT),
+            float_data: data.to_vec(),
+            name: Some(name.into()),
+            ..Default::default()
+        }
+    }
+
+    fn node(op: &str, inputs: &[&str], output: &str, attribute: Vec<AttributeProto>) -> NodeProto {
+        NodeProto {
+            input: inputs.iter().map(|s| s.to_string()).collect(),
+            output: vec![output.into()],
+            op_type: Some(op.into()),
+            attribute,
+            ..Default::default()
+        }
+    }
+
+    /// Conv `[2, 1, 1, 1]` (weights 1 and 2) followed by BatchNorm (γ, β, mean, var, ε = 0).
+    fn graph(conv_attributes: Vec<AttributeProto>) -> GraphProto {
+        let eps = AttributeProto { name: Some("epsilon".into()), f: Some(0.0), ..Default::default() };
+        GraphProto {
+            node: vec![
+                node("Conv", &["x", "model.c.weight"], "y", conv_attributes),
+                node("BatchNormalization", &["y", "g", "b", "m", "v"], "z", vec![eps]),
+            ],
+            initializer: vec![
+                tensor("model.c.weight", &[2, 1, 1, 1], &[1.0, 2.0]),
+                tensor("g", &[2], &[2.0, 3.0]),
+                tensor("b", &[2], &[0.5, -1.0]),
+                tensor("m", &[2], &[1.0, 0.0]),
+                tensor("v", &[2], &[4.0, 9.0]),
+            ],
+        }
+    }
+
+    #[test]
+    fn folds_the_following_batchnorm() {
+        let g = graph(Vec::new());
+        let layer = Weights::new(Path::new("m.onnx"), &g).conv("c.weight").unwrap();
+        // scale = γ/√var = [1, 1]; w' = w·scale; b' = (0 − mean)·scale + β.
+        assert_eq!(layer.weight.data, vec![1.0, 2.0]);
+        assert_eq!(layer.bias, vec![-0.5, -1.0]);
+        assert_eq!((layer.strides.clone(), layer.pads.clone()), (vec![1, 1], vec![0; 4]));
+    }
+
+    #[test]
+    fn refuses_auto_pad_but_accepts_notset() {
+        let auto = |v: &[u8]| vec![AttributeProto { name: Some("auto_pad".into()), s: Some(v.to_vec()), ..Default::default() }];
+        let g = graph(auto(b"NOTSET"));
+        assert!(Weights::new(Path::new("m.onnx"), &g).conv("c.weight").is_ok());
+        let g = graph(auto(b"SAME_UPPER"));
+        let e = Weights::new(Path::new("m.onnx"), &g).conv("c.weight").unwrap_err().to_string();
+        assert!(e.contains("m.onnx") && e.contains("auto_pad"), "{e}");
     }
 }
