@@ -11,11 +11,18 @@ cd "$(dirname "$0")/.."
 budget=${1:-7000}   # seconds of training in this invocation
 train_count=${TRAIN_COUNT:-3000}
 data=data/synth256
-cargo build --release -q -p sd360-cli
-sd360=target/release/sd360
-for split in val:48 test:100 "train:$train_count"; do
-  "$sd360" synth --out "$data" --split "${split%%:*}" --count "${split##*:}" --height 256 --seed 2026
+splits=(val:48 test:100 "train:$train_count")
+complete=1
+for split in "${splits[@]}"; do
+  have=$(find "$data/${split%%:*}/disp_up" -name '*.npy' 2>/dev/null | wc -l)
+  [ "$have" -ge "${split##*:}" ] || complete=0
 done
+if [ "$complete" = 0 ]; then  # the release build takes minutes: only when something is missing
+  cargo build --release -q -p sd360-cli
+  for split in "${splits[@]}"; do
+    target/release/sd360 synth --out "$data" --split "${split%%:*}" --count "${split##*:}" --height 256 --seed 2026
+  done
+fi
 mkdir -p runs
 cd python-export
 PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$(nproc)" train --data "../$data" \
@@ -23,4 +30,8 @@ PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$(nproc)" train --dat
   --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
   --epochs 40 --lr-decay-epoch 32 --lcv-freeze-epochs 4 \
   --val-limit 16 --val-every-steps 250 --checkpoint-every-steps 50 \
-  --time-budget "$budget" --no-progress
+  --time-budget "$budget" --no-progress &
+trainer=$!
+echo "$trainer" > ../runs/train.pid  # SIGTERM to this pid (or to this script) stops it cleanly
+trap 'kill -TERM "$trainer"' TERM INT
+wait "$trainer" || wait "$trainer"

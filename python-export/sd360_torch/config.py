@@ -37,7 +37,7 @@ class ModelConfig:
     layer3_blocks: int = 3
     layer4: int = 128  # dilation 2
     layer4_blocks: int = 3
-    polar: int = 32
+    polar: int = 32  # 0: no polar branch (the ablation's baseline), ASPP sees layer4 alone
     aspp: int = 32  # per branch
     aspp_dilations: tuple[int, ...] = (6, 12, 18, 24)
     fusion: int = 128
@@ -49,6 +49,8 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.height % 16:
             raise ValueError(f"height must be a multiple of 16, got {self.height}")
+        if self.polar < 0:
+            raise ValueError(f"polar width must be >= 0, got {self.polar}")
         if self.num_levels * 4 != self.max_disp * 3:
             raise ValueError("num_levels must be 3/4 of max_disp (one level per 4/3 degree)")
 

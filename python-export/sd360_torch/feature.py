@@ -106,13 +106,16 @@ class FeatureExtractor(nn.Module):
     def __init__(self, cfg: ModelConfig):
         super().__init__()
         self.colour = ColourBranch(cfg)
-        self.polar = PolarBranch(cfg)
+        self.polar = PolarBranch(cfg) if cfg.polar else None
         self.aspp = ASPP(cfg.layer4 + cfg.polar, cfg.aspp, cfg.aspp_dilations)
         branches = 1 + len(cfg.aspp_dilations)
         self.fusion = ConvBN(cfg.layer2 + branches * cfg.aspp, cfg.fusion)
         self.project = nn.Conv2d(cfg.fusion, cfg.feature, 1, bias=False)
 
-    def forward(self, image: torch.Tensor, polar_features: torch.Tensor) -> torch.Tensor:
+    def polar_features(self, polar: torch.Tensor) -> torch.Tensor | None:
+        return None if self.polar is None else self.polar(polar)
+
+    def forward(self, image: torch.Tensor, polar_features: torch.Tensor | None) -> torch.Tensor:
         raw, deep = self.colour(image)
-        context = self.aspp(torch.cat([deep, polar_features], dim=1))
+        context = self.aspp(deep if polar_features is None else torch.cat([deep, polar_features], dim=1))
         return self.project(self.fusion(torch.cat([raw, context], dim=1)))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import torch
 from torch import nn
 
 from .config import ModelConfig
@@ -46,8 +47,15 @@ class SD360Net(nn.Module):
         self.lcv.reset_parameters(self.cfg.height)
 
     def costs(self, top, bottom, polar):
-        polar_features = self.feature.polar(polar)
+        # A model without the polar branch (polar width 0) ignores the map but keeps the input, so
+        # every model has the same call and graph contract.
+        polar_features = self.feature.polar_features(polar)
         volume = self.lcv(self.feature(top, polar_features), self.feature(bottom, polar_features))
+        if self.training:
+            # oneDNN's 3-D convolutions work channels-last; given NCDHW, they transpose the
+            # volume-sized tensors at every layer, forward and backward (a sixth of a CPU step).
+            # A memory layout only: the values are the same.
+            volume = volume.contiguous(memory_format=torch.channels_last_3d)
         return self.aggregation(volume)
 
     def forward(self, top, bottom, polar, return_cost: bool = False):

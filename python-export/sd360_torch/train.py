@@ -48,12 +48,15 @@ class TrainConfig:
     height: int | None = None  # model rows; None: the data's
     width_div: int = 1
     max_blocks: int | None = None
+    polar_branch: bool = True  # False: the ablation's baseline without the polar input
+    fixed_shift: bool = False  # True: the LCV filter is never learned (a fixed 4/3° shift)
     preprocess: str = "ours"
     epochs: int = 500
     lr: float = 1e-3
     lr_decayed: float = 1e-4
     lr_decay_epoch: int = 400
     lcv_freeze_epochs: int = 50
+    lcv_freeze_steps: int | None = None  # instead of epochs, for runs shorter than a few epochs
     batch_size: int = 8
     crop_width: int | None = 256
     augment: bool = True
@@ -69,6 +72,7 @@ class TrainConfig:
     checkpoint_every_steps: int = 100
     log_every_steps: int = 10
     max_steps: int | None = None  # optimiser steps in this invocation
+    total_steps: int | None = None  # optimiser steps of the whole run, across resumptions
     time_budget: float | None = None  # seconds of this invocation
     init_weights: str | None = None
     baseline: float = DEFAULT_BASELINE_M
@@ -116,7 +120,10 @@ class Trainer:
                                        None, Augment.none(), cfg.seed, cfg.val_limit)
         self.sampler = EpochSampler(len(self.train_set), cfg.seed, True, self.rank, self.world)
 
-        self.model = SD360Net(ModelConfig.scaled(cfg.width_div, cfg.max_blocks, self.trained_hw[0]))
+        arch = ModelConfig.scaled(cfg.width_div, cfg.max_blocks, self.trained_hw[0])
+        if not cfg.polar_branch:
+            arch = dataclasses.replace(arch, polar=0)
+        self.model = SD360Net(arch)
         self.model.to(self.device)
         self.optimizer = torch.optim.Adam(self.model.parameters(), lr=cfg.lr, betas=(0.9, 0.999))
         self.epoch = 0
@@ -192,6 +199,10 @@ class Trainer:
         return self.cfg.lr if epoch < self.cfg.lr_decay_epoch else self.cfg.lr_decayed
 
     def lcv_trainable(self, epoch: int) -> bool:
+        if self.cfg.fixed_shift:
+            return False
+        if self.cfg.lcv_freeze_steps is not None:
+            return self.global_step >= self.cfg.lcv_freeze_steps
         return epoch >= self.cfg.lcv_freeze_epochs
 
     # -- one step ---------------------------------------------------------------------------
@@ -242,6 +253,7 @@ class Trainer:
             "batch_size": c.batch_size * self.world,
             "crop_width": c.crop_width,
             "bf16": c.bf16,
+            "fixed_shift": c.fixed_shift,
             "lcv_kernel": [float(v) for v in self.model.lcv.weight.detach().flatten()],
             "val_metrics": self.last_val,
             "best": self.best,
@@ -321,7 +333,9 @@ class Trainer:
         steps_here = 0
         stop_reason = "epochs"
         step_seconds = 0.0
-        while self.epoch < c.epochs:
+        if c.total_steps is not None and self.global_step >= c.total_steps:
+            stop_reason = "total_steps"  # a finished run, resumed: nothing left to do
+        while self.epoch < c.epochs and stop_reason != "total_steps":
             self.train_set.set_epoch(self.epoch)
             self.sampler.set_epoch(self.epoch, start=self.step_in_epoch * c.batch_size)
             loader = DataLoader(self.train_set, batch_size=c.batch_size, sampler=self.sampler,
@@ -348,7 +362,9 @@ class Trainer:
                 if self.global_step % c.checkpoint_every_steps == 0:
                     self.save_checkpoint()
                 reason = None
-                if c.max_steps is not None and steps_here >= c.max_steps:
+                if c.total_steps is not None and self.global_step >= c.total_steps:
+                    reason = "total_steps"
+                elif c.max_steps is not None and steps_here >= c.max_steps:
                     reason = "max_steps"
                 elif c.time_budget is not None and time.time() - t_start + step_seconds > c.time_budget:
                     reason = "time_budget"

@@ -81,3 +81,20 @@ def test_regression_stays_fp32_under_bf16_autocast():
         disp, cost = model(top, bottom, polar, return_cost=True)
     assert cost.dtype == torch.bfloat16
     assert disp.dtype == torch.float32
+
+
+def test_model_without_the_polar_branch_ignores_the_polar_input():
+    import dataclasses
+
+    with_polar = SD360Net(tiny_config())
+    model = SD360Net(dataclasses.replace(tiny_config(), polar=0)).eval()
+    assert model.feature.polar is None
+    assert not any(k.startswith("feature.polar.") for k in model.state_dict())
+    # Only the polar branch and ASPP's input channels differ.
+    aspp_in = lambda m: m.feature.aspp.branches[0].conv.in_channels
+    assert aspp_in(with_polar) - aspp_in(model) == tiny_config().polar
+    top, bottom, polar = inputs()
+    with torch.no_grad():
+        a = model(top, bottom, polar)
+        b = model(top, bottom, torch.zeros_like(polar))
+    assert torch.equal(a, b)

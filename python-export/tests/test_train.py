@@ -110,3 +110,28 @@ def test_weights_of_another_architecture_are_refused(data, tmp_path):
     Trainer(config(data, run, max_steps=1, val_split=None)).fit()
     with pytest.raises(ValueError, match="weights are for"):
         Trainer(config(data, run, width_div=4))
+
+
+def test_ablation_baseline_has_no_polar_branch_and_never_learns_the_lcv(data, tmp_path):
+    t = Trainer(config(data, tmp_path / "run", polar_branch=False, fixed_shift=True, lcv_freeze_epochs=0))
+    assert t.model.cfg.polar == 0 and t.model.feature.polar is None
+    w0 = t.model.lcv.weight.detach().clone()
+    b = batch(t)
+    for epoch in (0, 3):
+        assert not t.lcv_trainable(epoch)
+        t.train_step(b, epoch)
+    assert torch.equal(t.model.lcv.weight.detach(), w0)
+    assert t.weights()["provenance"]["fixed_shift"] is True
+
+
+def test_lcv_freeze_in_steps_and_a_total_step_budget_across_resumptions(data, tmp_path):
+    run = tmp_path / "run"
+    t = Trainer(config(data, run, lcv_freeze_steps=2, lcv_freeze_epochs=0, total_steps=3, max_steps=2))
+    assert not t.lcv_trainable(5)  # steps decide, not epochs
+    assert t.fit()["reason"] == "max_steps" and t.global_step == 2
+    resumed = Trainer(config(data, run, lcv_freeze_steps=2, lcv_freeze_epochs=0, total_steps=3))
+    assert resumed.lcv_trainable(0)
+    assert resumed.fit()["reason"] == "total_steps" and resumed.global_step == 3
+    again = Trainer(config(data, run, total_steps=3))
+    summary = again.fit()
+    assert (summary["reason"], summary["steps_this_run"], again.global_step) == ("total_steps", 0, 3)
