@@ -164,3 +164,31 @@ def test_other_sizes_are_resized_like_the_trainer(sd360, model, tmp_path):
     # the images differ by the resampling filters' round-off, hence the looser tolerance.
     worst = compare(report, per, overall, RESIZED_REL)
     print(f"\nsd360 eval vs PyTorch (128-row data, 64-row model): worst relative difference {worst:.2g}")
+
+
+@pytest.mark.parametrize("backend", ["cpu", "gpu"])
+def test_a_model_without_the_polar_branch_runs_on_both_backends(sd360, dataset, tmp_path, backend):
+    """The ablation's baseline (polar width 0) keeps the graph's three inputs; both backends run it."""
+    import dataclasses
+
+    from sd360_torch.fixtures import FIXTURE_MODE, preprocess_image, synthetic_pair, tame_batchnorm, tiny_config
+    from sd360_torch.model import SD360Net
+    from sd360_torch.preprocess import polar_map
+
+    torch.manual_seed(5)
+    m = SD360Net(dataclasses.replace(tiny_config(), polar=0))
+    polar = torch.from_numpy(polar_map(*FIXTURE_HW))[None]
+    calib = []
+    for k in range(3):
+        t, b, _ = synthetic_pair(FIXTURE_HW, k)
+        calib.append((preprocess_image(t, FIXTURE_MODE)[None], preprocess_image(b, FIXTURE_MODE)[None], polar))
+    tame_batchnorm(m, calib)
+    meta = build_metadata(m.cfg, preprocess=FIXTURE_MODE, trained_hw=FIXTURE_HW, input_hw=FIXTURE_HW,
+                          wrap_pad=0, baseline=0.2, provenance={"dataset": "test_eval no-polar export"})
+    path = tmp_path / "no_polar.onnx"
+    export_onnx(m, path, input_hw=FIXTURE_HW, metadata=meta)
+    report, _, _ = run_eval(sd360, path, dataset, tmp_path, "--limit", 2, "--backend", backend)
+    assert ("tract" in report["backend"]) == (backend == "cpu")
+    per, overall = python_eval(m, path, dataset, limit=2)
+    worst = compare(report, per, overall, REL)
+    print(f"\nsd360 eval --backend {backend} vs PyTorch (no polar branch): worst relative difference {worst:.2g}")

@@ -166,7 +166,8 @@ impl Builder<'_, '_> {
 impl Builder<'_, '_> {
     /// The shared 2D feature extractor on one image: colour branch, late-fused polar features,
     /// ASPP and fusion. Returns `[F][H/4][W/4]` matching features.
-    fn features(&mut self, cfg: &ArchConfig, image: &GpuTensor, polar: &GpuTensor, tag: &str) -> Result<GpuTensor> {
+    /// `polar` is `None` for a model without the polar branch (width 0, the ablation baseline).
+    fn features(&mut self, cfg: &ArchConfig, image: &GpuTensor, polar: Option<&GpuTensor>, tag: &str) -> Result<GpuTensor> {
         let c = "feature.colour";
         let stem: Vec<Conv2d> = (0..3)
             .map(|i| self.conv2d(&format!("{c}.stem.{i}.conv"), if i == 0 { 3 } else { cfg.stem }, cfg.stem))
@@ -179,7 +180,7 @@ impl Builder<'_, '_> {
         let layer1 = self.res_layer(&format!("{c}.layer1"), cfg.layer1_blocks, cfg.stem, cfg.stem, &x.map(), None)?;
         self.pool.give(x);
 
-        let (h, w) = (polar.height(), polar.width());
+        let (h, w) = (image.height() / 4, image.width() / 4);
         let branches = 1 + cfg.aspp_dilations.len();
         // concat(raw, ASPP branches) is built in place: layer2 writes its first channels.
         let fuse_in = self.pool.take(&mut self.plan, &format!("{tag} fusion input"), [1, cfg.layer2 + branches * cfg.aspp, h, w])?;
@@ -191,7 +192,9 @@ impl Builder<'_, '_> {
         let aspp_in = self.pool.take(&mut self.plan, &format!("{tag} aspp input"), [1, cfg.layer4 + cfg.polar, h, w])?;
         self.res_layer(&format!("{c}.layer4"), cfg.layer4_blocks, cfg.layer3, cfg.layer4, &layer3, Some(aspp_in.channels_view(0, cfg.layer4)))?;
         self.pool.give(layer3.tensor);
-        self.plan.copy(&polar.buffer, 0, &aspp_in.buffer, cfg.layer4 * h * w, cfg.polar * h * w);
+        if let Some(polar) = polar {
+            self.plan.copy(&polar.buffer, 0, &aspp_in.buffer, cfg.layer4 * h * w, cfg.polar * h * w);
+        }
         for i in 0..branches {
             let op = self.conv2d(&format!("feature.aspp.branches.{i}.conv"), cfg.layer4 + cfg.polar, cfg.aspp)?;
             let out = fuse_in.channels_view(cfg.layer2 + i * cfg.aspp, cfg.aspp);
@@ -287,17 +290,23 @@ impl Network {
             let polar = b.plan.tensor("polar", [1, 1, hh, ww])?;
 
             // The polar branch sees the same latitude map for both images: run it once.
-            let polar_ops: Vec<Conv2d> = (0..3)
-                .map(|i| b.conv2d(&format!("feature.polar.{i}.conv"), if i == 0 { 1 } else { cfg.polar }, cfg.polar))
-                .collect::<Result<_>>()?;
-            let mut p = b.map_conv(&polar_ops[0], "polar.0", &polar.map(), None, true)?;
-            for (i, op) in polar_ops.iter().enumerate().skip(1) {
-                let q = b.map_conv(op, &format!("polar.{i}"), &p.map(), None, true)?;
-                b.pool.give(std::mem::replace(&mut p, q));
+            let mut p = None;
+            if cfg.polar > 0 {
+                let polar_ops: Vec<Conv2d> = (0..3)
+                    .map(|i| b.conv2d(&format!("feature.polar.{i}.conv"), if i == 0 { 1 } else { cfg.polar }, cfg.polar))
+                    .collect::<Result<_>>()?;
+                let mut x = b.map_conv(&polar_ops[0], "polar.0", &polar.map(), None, true)?;
+                for (i, op) in polar_ops.iter().enumerate().skip(1) {
+                    let y = b.map_conv(op, &format!("polar.{i}"), &x.map(), None, true)?;
+                    b.pool.give(std::mem::replace(&mut x, y));
+                }
+                p = Some(x);
             }
-            let top_features = b.features(&cfg, &top, &p, "top")?;
-            let bottom_features = b.features(&cfg, &bottom, &p, "bottom")?;
-            b.pool.give(p);
+            let top_features = b.features(&cfg, &top, p.as_ref(), "top")?;
+            let bottom_features = b.features(&cfg, &bottom, p.as_ref(), "bottom")?;
+            if let Some(p) = p {
+                b.pool.give(p);
+            }
 
             let (f, v, d) = (cfg.feature, cfg.volume, cfg.num_levels);
             let (h4, w4) = (top_features.height(), top_features.width());
