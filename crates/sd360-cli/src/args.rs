@@ -254,6 +254,8 @@ impl BackendArg {
 pub enum BenchBackend {
     /// tract on the CPU.
     Cpu,
+    /// tract on the plain export, without sd360's graph rewrites (what they gain).
+    CpuPlain,
     /// Our WGSL kernels through wgpu (software adapters too, when named).
     Gpu,
 }

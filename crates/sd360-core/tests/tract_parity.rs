@@ -4,7 +4,7 @@
 mod common;
 
 use common::{cost_diff, disparity_diff, fixture, fixture_input, npy_vec};
-use sd360_core::backend::tract::TractBackend;
+use sd360_core::backend::tract::{TractBackend, TractOptions};
 use sd360_core::backend::Backend;
 use sd360_core::model::Model;
 
@@ -24,6 +24,30 @@ fn tract_matches_pytorch_on_the_fixture_model() {
     eprintln!("disparity (deg): diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
     assert!(d999 < 1e-3, "99.9 % of disparities within 1e-3 deg, got {d999:.2e}");
     assert!(dmax < 1e-2, "max disparity difference {dmax:.2e} deg");
+}
+
+#[test]
+fn graph_rewrites_fire_on_the_export_and_are_exact() {
+    let model = Model::from_path(&fixture("tiny.onnx")).unwrap();
+    let input = fixture_input();
+    let run = |rewrite| {
+        let mut b = TractBackend::with_options(&model, &TractOptions { threads: 2, rewrite }).unwrap();
+        let out = b.run(&input).unwrap();
+        (b.rewrites().to_vec(), b.describe(), out)
+    };
+    let (plain_notes, plain_name, plain) = run(false);
+    let (notes, name, rewritten) = run(true);
+    assert!(plain_notes.is_empty() && plain_name.contains("plain graph"), "{plain_name}");
+    assert!(notes.iter().any(|n| n.starts_with("regression")), "{notes:?}");
+    assert!(name.contains("1 exact graph rewrite"), "{name}");
+    // The regression rewrite leaves the cost untouched and changes only the order of sums.
+    assert_eq!(plain.cost, rewritten.cost);
+    let (dmax, d999, d50) = disparity_diff(&rewritten.disparity, &plain.disparity);
+    eprintln!("rewritten vs plain graph, disparity (deg): diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
+    assert!(dmax < 1e-4, "max disparity difference {dmax:.2e} deg");
+    // And against PyTorch, as the plain graph is.
+    let (pmax, p999, _) = disparity_diff(&rewritten.disparity, &npy_vec("disparity.npy"));
+    assert!(p999 < 1e-3 && pmax < 1e-2, "vs PyTorch: max {pmax:.2e}, 99.9% {p999:.2e}");
 }
 
 #[test]

@@ -47,6 +47,10 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
         BenchBackend::Cpu => backend::open(&model, Choice::Cpu, a.threads)?.0,
+        BenchBackend::CpuPlain => {
+            let options = backend::tract::TractOptions { threads: a.threads, rewrite: false };
+            Box::new(backend::tract::TractBackend::with_options(&model, &options)?)
+        }
         BenchBackend::Gpu => {
             let options = backend::wgpu::GpuOptions { allow_software: true, ..Default::default() };
             let gpu = backend::wgpu::WgpuBackend::new(&model, &options)?;
@@ -118,6 +122,7 @@ const MIB: f64 = 1024.0 * 1024.0;
 fn backend_name(b: BenchBackend) -> &'static str {
     match b {
         BenchBackend::Cpu => "cpu",
+        BenchBackend::CpuPlain => "cpu-plain",
         BenchBackend::Gpu => "gpu",
     }
 }

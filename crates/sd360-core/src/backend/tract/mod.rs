@@ -1,4 +1,7 @@
-//! The CPU backend: tract runs the exported ONNX graph, its matrix products spread over threads.
+//! The CPU backend: tract runs the exported ONNX graph, its matrix products spread over threads,
+//! after exact rewrites that make it cheaper ([`rewrite`]).
+
+pub mod rewrite;
 
 use super::{Backend, NetworkOutput};
 use crate::error::{Error, Result};
@@ -19,20 +22,50 @@ pub struct TractBackend {
     outputs: [usize; 2],
     height: usize,
     width: usize,
+    rewrites: Vec<String>,
+}
+
+/// How the CPU backend is set up.
+#[derive(Debug, Clone)]
+pub struct TractOptions {
+    /// Worker threads; 0 means one per core.
+    pub threads: usize,
+    /// Apply the exact graph rewrites of [`rewrite`] (on by default; off for parity checks and
+    /// for benchmarking the plain export).
+    pub rewrite: bool,
+}
+
+impl Default for TractOptions {
+    fn default() -> Self {
+        Self { threads: 0, rewrite: true }
+    }
 }
 
 impl TractBackend {
     /// Optimises the graph for the model's fixed input size. `threads` = 0 means one per core.
     pub fn new(model: &Model, threads: usize) -> Result<Self> {
+        Self::with_options(model, &TractOptions { threads, ..Default::default() })
+    }
+
+    pub fn with_options(model: &Model, options: &TractOptions) -> Result<Self> {
         let fail = |what: &str, e: TractError| Error::data(&model.source, format!("{what}: {e:#}"));
-        let threads = if threads == 0 {
+        let threads = if options.threads == 0 {
             std::thread::available_parallelism().map_or(1, |n| n.get())
         } else {
-            threads
+            options.threads
         };
         let (h, w) = (model.info.input_height, model.info.input_width);
-        let mut graph = tract_onnx::onnx()
-            .model_for_read(&mut &model.bytes[..])
+        let onnx = tract_onnx::onnx();
+        let mut proto = onnx
+            .proto_model_for_read(&mut &model.bytes[..])
+            .map_err(|e| fail("cannot read the ONNX graph", e))?;
+        let rewrites = if options.rewrite {
+            rewrite::apply(&mut proto).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
+        } else {
+            Vec::new()
+        };
+        let mut graph = onnx
+            .model_for_proto_model(&proto)
             .map_err(|e| fail("cannot load the ONNX graph", e))?;
         let names: Vec<String> = graph
             .input_outlets()
@@ -60,16 +93,21 @@ impl TractBackend {
             outputs.iter().position(|&k| k == 0).unwrap(),
             outputs.iter().position(|&k| k == 1).unwrap(),
         ];
-        let options = RunOptions {
+        let run_options = RunOptions {
             executor: (threads > 1).then(|| Executor::multithread(threads)),
             ..Default::default()
         };
         let plan = graph
             .into_optimized()
             .map_err(|e| fail("cannot optimise the graph", e))?
-            .into_runnable_with_options(&options)
+            .into_runnable_with_options(&run_options)
             .map_err(|e| fail("cannot plan the graph", e))?;
-        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w })
+        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites })
+    }
+
+    /// One line per graph rewrite applied.
+    pub fn rewrites(&self) -> &[String] {
+        &self.rewrites
     }
 }
 
@@ -89,7 +127,12 @@ fn index_of(names: &[String], wanted: &[&str]) -> std::result::Result<Vec<usize>
 
 impl Backend for TractBackend {
     fn describe(&self) -> String {
-        format!("tract {TRACT_VERSION} on the CPU, {} threads", self.threads)
+        let rewrites = match self.rewrites.len() {
+            0 => "plain graph".to_string(),
+            1 => "1 exact graph rewrite".to_string(),
+            n => format!("{n} exact graph rewrites"),
+        };
+        format!("tract {TRACT_VERSION} on the CPU, {} threads, {rewrites}", self.threads)
     }
 
     fn run(&mut self, input: &NetworkInput) -> Result<NetworkOutput> {

@@ -1,0 +1,308 @@
+//! Exact rewrites of the exported ONNX graph before tract plans it: the same function as the
+//! network of SPEC section 2, computed in an order that costs the CPU less time and memory.
+//!
+//! - **Regression** ([`regression`]). The exported tail is `Resize` (5-D, linear, half_pixel) →
+//!   `Gather` (the singleton channel) → `Softmax` over the 204 bins → `Mul` by the bin values →
+//!   `ReduceSum`. It materialises the `[204, H, W]` volume several times (about 0.45 GB each at
+//!   512x1024) and runs a generic 5-D resize. Trilinear interpolation is three 1-D
+//!   interpolations, i.e. products with constant matrices; applied bins-last and band of output
+//!   rows by band of output rows, each band's softmax and expectation follow at once, so no more
+//!   than one band of the volume ever exists and the work is three matrix products.
+//!
+//! A rewrite that does not find its pattern leaves the graph as it is; the parity tests compare
+//! the rewritten graph with the plain one (`TractOptions::rewrite`).
+
+use tract_onnx::pb;
+use tract_onnx::pb::attribute_proto::AttributeType;
+use tract_onnx::pb::tensor_proto::DataType;
+
+/// Elements of one band of the upsampled volume (rows x W x bins): 8 Mi floats, 32 MiB.
+const BAND_ELEMENTS: usize = 8 << 20;
+
+/// Applies every rewrite; returns a line per rewrite that fired.
+pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
+    let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
+    let mut applied = Vec::new();
+    if let Some(note) = regression(graph, BAND_ELEMENTS)? {
+        applied.push(note);
+    }
+    Ok(applied)
+}
+
+/// The fused, banded regression; `None` when the graph does not end in the exported pattern.
+pub fn regression(g: &mut pb::GraphProto, band_elements: usize) -> Result<Option<String>, String> {
+    let Some(m) = find_regression(g) else { return Ok(None) };
+    let RegressionMatch { nodes, cost, bins, n, d, h, w, k, out_h, out_w } = m;
+    let out = g.node[nodes[4]].output[0].clone();
+    let p = "sd360_regression";
+    let name = |s: &str| format!("{p}/{s}");
+
+    let mut inits = vec![
+        f32_tensor(&name("depth_t"), &[d, k], transpose(&linear_weights(k, d), k, d)),
+        f32_tensor(&name("width"), &[out_w, w], linear_weights(out_w, w)),
+        f32_tensor(&name("bins"), &[k, 1], bins),
+        i64_tensor(&name("flat_shape"), &[4], &[n as i64, 1, h as i64, (out_w * k) as i64]),
+    ];
+    let mut new = vec![
+        node("Transpose", &[&cost], &[&name("bins_last")], vec![attr_ints("perm", &[0, 1, 3, 4, 2])]),
+        node("MatMul", &[&name("bins_last"), &name("depth_t")], &[&name("up_depth")], vec![]),
+        node("MatMul", &[&name("width"), &name("up_depth")], &[&name("up_width")], vec![]),
+        node("Reshape", &[&name("up_width"), &name("flat_shape")], &[&name("flat")], vec![]),
+    ];
+    let height = linear_weights(out_h, h);
+    let rows_per_band = (band_elements / (out_w * k).max(1)).clamp(1, out_h);
+    let mut bands = Vec::new();
+    for (b, r0) in (0..out_h).step_by(rows_per_band).enumerate() {
+        let rows = rows_per_band.min(out_h - r0);
+        let t = |s: &str| name(&format!("band{b}/{s}"));
+        inits.push(f32_tensor(&t("height"), &[rows, h], height[r0 * h..(r0 + rows) * h].to_vec()));
+        inits.push(i64_tensor(&t("shape"), &[5], &[n as i64, 1, rows as i64, out_w as i64, k as i64]));
+        inits.push(i64_tensor(&t("out_shape"), &[3], &[n as i64, rows as i64, out_w as i64]));
+        new.push(node("MatMul", &[&t("height"), &name("flat")], &[&t("up")], vec![]));
+        new.push(node("Reshape", &[&t("up"), &t("shape")], &[&t("volume")], vec![]));
+        new.push(node("Softmax", &[&t("volume")], &[&t("prob")], vec![attr_int("axis", -1)]));
+        new.push(node("MatMul", &[&t("prob"), &name("bins")], &[&t("expect")], vec![]));
+        new.push(node("Reshape", &[&t("expect"), &t("out_shape")], &[&t("disparity")], vec![]));
+        bands.push(t("disparity"));
+    }
+    let band_refs: Vec<&str> = bands.iter().map(String::as_str).collect();
+    new.push(node("Concat", &band_refs, &[&out], vec![attr_int("axis", 1)]));
+
+    let removed: Vec<String> = nodes.iter().flat_map(|&i| g.node[i].output.clone()).collect();
+    g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
+    // The new nodes go where the resize was, which keeps the node list topologically sorted.
+    let at = nodes[0];
+    let mut kept: Vec<pb::NodeProto> = Vec::with_capacity(g.node.len() + new.len());
+    for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
+        if i == at {
+            kept.append(&mut new);
+        }
+        if !nodes.contains(&i) {
+            kept.push(nd);
+        }
+    }
+    g.node = kept;
+    g.initializer.extend(inits);
+    Ok(Some(format!(
+        "regression: trilinear resize, softmax and expectation as matrix products in {} bands of {} rows \
+         (no {k}x{out_h}x{out_w} volume)",
+        bands.len(),
+        rows_per_band
+    )))
+}
+
+struct RegressionMatch {
+    /// Resize, Gather, Softmax, Mul, ReduceSum: indices into the node list.
+    nodes: [usize; 5],
+    cost: String,
+    bins: Vec<f32>,
+    n: usize,
+    d: usize,
+    h: usize,
+    w: usize,
+    k: usize,
+    out_h: usize,
+    out_w: usize,
+}
+
+fn find_regression(g: &pb::GraphProto) -> Option<RegressionMatch> {
+    let producer = |name: &str| g.node.iter().position(|nd| nd.output.iter().any(|o| o == name));
+    let single_use = |name: &str| {
+        let uses = g.node.iter().flat_map(|nd| &nd.input).filter(|i| *i == name).count();
+        uses == 1 && !g.output.iter().any(|o| o.name == name)
+    };
+    let out = g.output.iter().find(|o| o.name == "disparity")?;
+    let rs = producer(&out.name)?;
+    let reduce = &g.node[rs];
+    if reduce.op_type != "ReduceSum" || attr(reduce, "keepdims").map_or(1, |a| a.i) != 0 {
+        return None;
+    }
+    if initializer_i64(g, reduce.input.get(1)?)? != [1] {
+        return None;
+    }
+    let mu = producer(&reduce.input[0])?;
+    let mul = &g.node[mu];
+    if mul.op_type != "Mul" || !single_use(&reduce.input[0]) {
+        return None;
+    }
+    // Mul(softmax, bins) in either order.
+    let (sm_out, (bins_dims, bins)) = mul.input.iter().enumerate().find_map(|(i, name)| {
+        initializer_f32(g, name).map(|b| (mul.input[1 - i].clone(), b))
+    })?;
+    let sm = producer(&sm_out)?;
+    let softmax = &g.node[sm];
+    if softmax.op_type != "Softmax" || attr(softmax, "axis")?.i != 1 || !single_use(&sm_out) {
+        return None;
+    }
+    let ga = producer(&softmax.input[0])?;
+    let gather = &g.node[ga];
+    if gather.op_type != "Gather" || attr(gather, "axis")?.i != 1 || !single_use(&softmax.input[0]) {
+        return None;
+    }
+    let index = initializer_i64(g, gather.input.get(1)?)?;
+    if index != [0] || !initializer_dims(g, &gather.input[1])?.is_empty() {
+        return None; // a scalar 0: the singleton channel, dropped
+    }
+    let rz = producer(&gather.input[0])?;
+    let resize = &g.node[rz];
+    let text = |n: &pb::NodeProto, a: &str| attr(n, a).map(|a| String::from_utf8_lossy(&a.s).into_owned());
+    if resize.op_type != "Resize"
+        || text(resize, "mode")? != "linear"
+        || text(resize, "coordinate_transformation_mode")? != "half_pixel"
+        || attr(resize, "exclude_outside").is_some_and(|a| a.i != 0)
+        || !single_use(&gather.input[0])
+    {
+        return None;
+    }
+    let sizes = initializer_i64(g, resize.input.get(3)?)?;
+    let cost = resize.input[0].clone();
+    let shape = static_shape(g, &cost)?;
+    let [n, one, d, h, w] = <[usize; 5]>::try_from(shape).ok()?;
+    let sizes: Vec<usize> = sizes.iter().map(|&s| usize::try_from(s).ok()).collect::<Option<_>>()?;
+    let [sn, s1, k, out_h, out_w] = <[usize; 5]>::try_from(sizes).ok()?;
+    if (sn, s1, one) != (n, 1, 1) || bins.len() != k || bins_dims.iter().product::<i64>() as usize != k {
+        return None;
+    }
+    if bins_dims.len() != 4 || bins_dims[1] as usize != k {
+        return None; // bins must lie along the (post-gather) bin axis
+    }
+    Some(RegressionMatch { nodes: [rz, ga, sm, mu, rs], cost, bins, n, d, h, w, k, out_h, out_w })
+}
+
+/// `[n_out][n_in]` weights of 1-D linear interpolation with half-pixel centres, edges clamped
+/// (ONNX `Resize` linear/half_pixel, PyTorch `align_corners=False`).
+pub fn linear_weights(n_out: usize, n_in: usize) -> Vec<f32> {
+    let mut m = vec![0.0f64; n_out * n_in];
+    let scale = n_in as f64 / n_out as f64;
+    for o in 0..n_out {
+        let src = ((o as f64 + 0.5) * scale - 0.5).clamp(0.0, (n_in - 1) as f64);
+        let i0 = src.floor() as usize;
+        let i1 = (i0 + 1).min(n_in - 1);
+        let frac = src - i0 as f64;
+        m[o * n_in + i0] += 1.0 - frac;
+        m[o * n_in + i1] += frac;
+    }
+    m.into_iter().map(|v| v as f32).collect()
+}
+
+fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    (0..cols).flat_map(|c| (0..rows).map(move |r| m[r * cols + c])).collect()
+}
+
+fn attr<'a>(n: &'a pb::NodeProto, name: &str) -> Option<&'a pb::AttributeProto> {
+    n.attribute.iter().find(|a| a.name == name)
+}
+
+fn initializer<'a>(g: &'a pb::GraphProto, name: &str) -> Option<&'a pb::TensorProto> {
+    g.initializer.iter().find(|t| t.name == name)
+}
+
+fn initializer_dims(g: &pb::GraphProto, name: &str) -> Option<Vec<i64>> {
+    initializer(g, name).map(|t| t.dims.clone())
+}
+
+fn initializer_f32(g: &pb::GraphProto, name: &str) -> Option<(Vec<i64>, Vec<f32>)> {
+    let t = initializer(g, name)?;
+    if t.data_type != DataType::Float as i32 {
+        return None;
+    }
+    let values = if t.raw_data.is_empty() {
+        t.float_data.clone()
+    } else {
+        t.raw_data.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
+    };
+    Some((t.dims.clone(), values))
+}
+
+fn initializer_i64(g: &pb::GraphProto, name: &str) -> Option<Vec<i64>> {
+    let t = initializer(g, name)?;
+    if t.data_type != DataType::Int64 as i32 {
+        return None;
+    }
+    Some(if t.raw_data.is_empty() {
+        t.int64_data.clone()
+    } else {
+        t.raw_data.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap())).collect()
+    })
+}
+
+/// The fully static shape the exporter recorded for a value (graph output or value_info).
+fn static_shape(g: &pb::GraphProto, name: &str) -> Option<Vec<usize>> {
+    use pb::tensor_shape_proto::dimension::Value;
+    use pb::type_proto::Value as Type;
+    let info = g.output.iter().chain(&g.value_info).find(|v| v.name == name)?;
+    let Some(Type::TensorType(t)) = info.r#type.as_ref()?.value.as_ref() else { return None };
+    t.shape
+        .as_ref()?
+        .dim
+        .iter()
+        .map(|d| match d.value {
+            Some(Value::DimValue(v)) => usize::try_from(v).ok(),
+            _ => None,
+        })
+        .collect()
+}
+
+fn f32_tensor(name: &str, dims: &[usize], data: Vec<f32>) -> pb::TensorProto {
+    pb::TensorProto {
+        name: name.into(),
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: DataType::Float as i32,
+        raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        ..Default::default()
+    }
+}
+
+fn i64_tensor(name: &str, dims: &[usize], data: &[i64]) -> pb::TensorProto {
+    pb::TensorProto {
+        name: name.into(),
+        dims: dims.iter().map(|&d| d as i64).collect(),
+        data_type: DataType::Int64 as i32,
+        raw_data: data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+        ..Default::default()
+    }
+}
+
+fn node(op: &str, inputs: &[&str], outputs: &[&str], attribute: Vec<pb::AttributeProto>) -> pb::NodeProto {
+    pb::NodeProto {
+        name: format!("{}:{op}", outputs[0]),
+        op_type: op.into(),
+        input: inputs.iter().map(|s| s.to_string()).collect(),
+        output: outputs.iter().map(|s| s.to_string()).collect(),
+        attribute,
+        ..Default::default()
+    }
+}
+
+fn attr_int(name: &str, i: i64) -> pb::AttributeProto {
+    pb::AttributeProto { name: name.into(), r#type: AttributeType::Int as i32, i, ..Default::default() }
+}
+
+fn attr_ints(name: &str, ints: &[i64]) -> pb::AttributeProto {
+    pb::AttributeProto { name: name.into(), r#type: AttributeType::Ints as i32, ints: ints.to_vec(), ..Default::default() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn interpolation_weights_match_half_pixel_resizing() {
+        // Upsampling 2 -> 4: output centres at input coordinates -0.25, 0.25, 0.75, 1.25.
+        let m = linear_weights(4, 2);
+        assert_eq!(m, vec![1.0, 0.0, 0.75, 0.25, 0.25, 0.75, 0.0, 1.0]);
+        // Every row sums to one, at non-integer scales too.
+        for (o, i) in [(204, 51), (9, 7), (5, 5), (3, 8)] {
+            let m = linear_weights(o, i);
+            for r in m.chunks(i) {
+                assert!((r.iter().sum::<f32>() - 1.0).abs() < 1e-6, "{o}x{i}");
+            }
+        }
+        assert_eq!(linear_weights(5, 5), (0..25).map(|j| if j % 6 == 0 { 1.0 } else { 0.0 }).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn transpose_swaps_axes() {
+        assert_eq!(transpose(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2, 3), vec![1.0, 4.0, 2.0, 5.0, 3.0, 6.0]);
+    }
+}
