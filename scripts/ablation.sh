@@ -27,12 +27,15 @@ trap 'kill -TERM "$full" "$fixed"' TERM INT
 wait "$full" || wait "$full"
 wait "$fixed" || wait "$fixed"
 # Final weights (exactly the same budget for both) and the best on validation (the same rule).
+# Running this script again after both runs finished only re-does this part.
 for run in full fixed_shift; do
   for w in last best; do
     [ -e "$out/$run/$w.pt" ] || continue
-    py eval --weights "$out/$run/$w.pt" --data "$data" --split test ${EVAL_LIMIT:+--limit "$EVAL_LIMIT"} --json "$out/$run/test-$w.json" >/dev/null
-  done
+    py eval --weights "$out/$run/$w.pt" --data "$data" --split test ${EVAL_LIMIT:+--limit "$EVAL_LIMIT"} \
+      --json "$out/$run/test-$w.json" >/dev/null
+  done &
 done
+wait
 ../.venv/bin/python - "$out" "$steps" <<'PY'
 import json, sys
 from pathlib import Path

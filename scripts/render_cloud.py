@@ -106,6 +106,8 @@ def main(argv=None) -> int:
                    help="drop points higher than this many metres above the top camera")
     p.add_argument("--fov", type=float, default=55.0, help="horizontal field of view, degrees")
     p.add_argument("--splat", type=int, default=2, help="point size in pixels")
+    p.add_argument("--frame-from", type=int, default=0,
+                   help="which cloud (0-based) places the camera, e.g. the ground truth's")
     a = p.parse_args(argv)
     w, h = (int(s) for s in a.size.lower().split("x"))
     titles = a.titles.split(",") if a.titles else [c.stem for c in a.clouds]
@@ -119,8 +121,10 @@ def main(argv=None) -> int:
         if not keep.any():
             raise SystemExit(f"{path}: no points below the ceiling cut ({a.ceiling_cut} m)")
         clouds.append((xyz[keep], rgb[keep]))
-    # One camera for all views, placed from the first cloud, so they compare like for like.
-    ref = clouds[0][0]
+    # One camera for all views, placed from one cloud, so they compare like for like.
+    if not 0 <= a.frame_from < len(clouds):
+        raise SystemExit(f"--frame-from {a.frame_from}: there are {len(clouds)} clouds")
+    ref = clouds[a.frame_from][0]
     target = np.median(ref, 0)
     radius = np.quantile(np.linalg.norm(ref[:, :2] - target[:2], axis=1), 0.95)
     dist = a.distance or 3.0 * radius
