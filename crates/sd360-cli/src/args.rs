@@ -284,6 +284,9 @@ pub struct BenchArgs {
     /// Do not run Python (no PyTorch/onnxruntime timings; models from the cache or --model).
     #[arg(long)]
     pub no_python: bool,
+    /// After timing, run tract once more timing every node, and show where the CPU time goes.
+    #[arg(long)]
+    pub profile: bool,
     /// Write every figure here (.json).
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -310,4 +313,6 @@ pub struct BenchWorkerArgs {
     pub warmup: usize,
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    #[arg(long)]
+    pub profile: bool,
 }

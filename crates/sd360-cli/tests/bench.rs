@@ -52,3 +52,31 @@ fn bench_rejects_bad_arguments() {
     let o = run(&["bench", "--json", "out.txt", "--no-python"]);
     assert!(!o.status.success() && String::from_utf8_lossy(&o.stderr).contains(".json"));
 }
+
+#[test]
+fn bench_profiles_tract_and_times_the_plain_graph_next_to_the_rewritten_one() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("out.json");
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .args(["bench", "--model"])
+        .arg(repo("tests/fixtures/tiny.onnx"))
+        .args(["--runs", "1", "--warmup", "0", "--no-python", "--backends", "cpu-plain,cpu", "--threads", "1"])
+        .args(["--profile", "--json"])
+        .arg(&json)
+        .output()
+        .expect("run sd360");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("sd360 cpu-plain network") && stdout.contains("where tract's time goes"), "{stdout}");
+    let report: Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let workers = report["workers"].as_array().unwrap();
+    assert!(workers[0]["describe"].as_str().unwrap().contains("plain graph"), "{}", workers[0]["describe"]);
+    assert!(workers[1]["describe"].as_str().unwrap().contains("exact graph rewrite"), "{}", workers[1]["describe"]);
+    for w in workers {
+        let p = &w["tract_profile"];
+        let total = p["total_s"].as_f64().unwrap();
+        let by_op: f64 = p["by_op"].as_array().unwrap().iter().map(|e| e["seconds"].as_f64().unwrap()).sum();
+        assert!(total > 0.0 && (by_op - total).abs() < 1e-9 * total.max(1.0), "{p}");
+        assert!(p["by_op"].as_array().unwrap().iter().any(|e| e["op"].as_str().unwrap().contains("Conv")), "{p}");
+    }
+}

@@ -94,6 +94,9 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     }
     let peak = vm_hwm_mib();
     let (mean, std) = mean_std(&disparity);
+    if a.profile {
+        extra["tract_profile"] = tract_profile(a, &input)?;
+    }
     let mut report = json!({
         "backend": backend_name(a.backend),
         "describe": describe,
@@ -118,6 +121,52 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
 }
 
 const MIB: f64 = 1024.0 * 1024.0;
+
+/// One more run of a freshly planned tract backend (after the memory peaks were read), timing
+/// every node: seconds per operator kind, and the slowest nodes.
+fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Result<Value> {
+    let options = backend::tract::TractOptions { threads: a.threads, rewrite: a.backend == BenchBackend::Cpu };
+    let tract = backend::tract::TractBackend::with_options(&Model::from_path(&a.model)?, &options)?;
+    let mut nodes = tract.profile(input)?;
+    let total: f64 = nodes.iter().map(|n| n.seconds).sum();
+    let mut by_op: Vec<(String, f64, usize)> = Vec::new();
+    for n in &nodes {
+        match by_op.iter_mut().find(|(op, _, _)| *op == n.op) {
+            Some(e) => {
+                e.1 += n.seconds;
+                e.2 += 1;
+            }
+            None => by_op.push((n.op.clone(), n.seconds, 1)),
+        }
+    }
+    by_op.sort_by(|x, y| y.1.total_cmp(&x.1));
+    nodes.sort_by(|x, y| y.seconds.total_cmp(&x.seconds));
+    Ok(json!({
+        "total_s": total,
+        "by_op": by_op.iter().map(|(op, s, n)| json!({"op": op, "seconds": s, "nodes": n})).collect::<Vec<_>>(),
+        "slowest": nodes.iter().take(12).map(|n| json!({"op": n.op, "name": n.name, "seconds": n.seconds})).collect::<Vec<_>>(),
+    }))
+}
+
+fn print_profiles(report: &Value) {
+    for w in report["workers"].as_array().into_iter().flatten() {
+        let p = &w["tract_profile"];
+        let Some(total) = p["total_s"].as_f64() else { continue };
+        println!(
+            "\nwhere tract's time goes, {} ({:?}), one profiled run of {total:.2} s:",
+            w["backend"].as_str().unwrap_or("?"),
+            w["input_hw"]
+        );
+        for e in p["by_op"].as_array().into_iter().flatten().take(10) {
+            let s = e["seconds"].as_f64().unwrap_or(0.0);
+            println!("  {:<28} {:>8.3} s {:>5.1} %  ({} nodes)", e["op"].as_str().unwrap_or(""), s, 100.0 * s / total, e["nodes"]);
+        }
+        println!("  slowest nodes:");
+        for e in p["slowest"].as_array().into_iter().flatten().take(6) {
+            println!("    {:<24} {:>8.3} s  {}", e["op"].as_str().unwrap_or(""), e["seconds"].as_f64().unwrap_or(0.0), e["name"].as_str().unwrap_or(""));
+        }
+    }
+}
 
 fn backend_name(b: BenchBackend) -> &'static str {
     match b {
@@ -356,6 +405,9 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                 .arg(backend_name(b))
                 .args(["--runs", &a.runs.to_string(), "--warmup", &a.warmup.to_string()])
                 .args(["--threads", &a.threads.to_string()]);
+            if a.profile && b != BenchBackend::Gpu {
+                cmd.arg("--profile");
+            }
             let result = run_child(cmd, &bar).and_then(|out| {
                 let last = out.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
                 serde_json::from_str::<Value>(last).with_context(|| format!("worker output is not JSON: {last:?}"))
@@ -460,6 +512,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         sd360_core::io::write_atomic(p, |w| w.write_all(text.as_bytes()))?;
     }
     print_table(a, &rows, &ratios, &report);
+    print_profiles(&report);
     if failures > 0 {
         bail!("{failures} of the measurements failed (see above)");
     }

@@ -25,6 +25,16 @@ pub struct TractBackend {
     rewrites: Vec<String>,
 }
 
+/// One node's share of a profiled run.
+#[derive(Debug, Clone)]
+pub struct NodeTime {
+    /// tract's operator name after optimisation (for example `Conv`, `EinSum`, `Softmax`).
+    pub op: String,
+    /// The node's name, derived from the ONNX node it came from.
+    pub name: String,
+    pub seconds: f64,
+}
+
 /// How the CPU backend is set up.
 #[derive(Debug, Clone)]
 pub struct TractOptions {
@@ -105,6 +115,44 @@ impl TractBackend {
         Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites })
     }
 
+    fn inputs(&self, input: &NetworkInput) -> Result<TVec<TValue>> {
+        if (input.height, input.width) != (self.height, self.width) {
+            return Err(Error::Invalid(format!(
+                "network input is {}x{}, the graph takes {}x{}",
+                input.width, input.height, self.width, self.height
+            )));
+        }
+        let (h, w) = (self.height, self.width);
+        let tensor = |data: &[f32], c: usize| {
+            tract_ndarray::Array4::from_shape_vec((1, c, h, w), data.to_vec())
+                .map(|a| a.into_tensor().into_tvalue())
+                .map_err(|e| Error::Invalid(format!("input tensor: {e}")))
+        };
+        let by_role = [tensor(&input.top, 3)?, tensor(&input.bottom, 3)?, tensor(&input.polar, 1)?];
+        Ok(self.order.iter().map(|&k| by_role[k].clone()).collect())
+    }
+
+    /// Runs once, timing every node of the optimised plan: where the time goes (bench --profile).
+    pub fn profile(&self, input: &NetworkInput) -> Result<Vec<NodeTime>> {
+        let inputs = self.inputs(input)?;
+        let mut state = TypedSimpleState::new(&self.plan)
+            .map_err(|e| Error::Invalid(format!("tract state: {e:#}")))?;
+        let mut times = Vec::new();
+        state
+            .run_plan_with_eval(inputs, |ctx, op_state, node, values| {
+                let start = std::time::Instant::now();
+                let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, values);
+                times.push(NodeTime {
+                    op: node.op().name().to_string(),
+                    name: node.name.clone(),
+                    seconds: start.elapsed().as_secs_f64(),
+                });
+                out
+            })
+            .map_err(|e| Error::Invalid(format!("tract failed to run the model: {e:#}")))?;
+        Ok(times)
+    }
+
     /// One line per graph rewrite applied.
     pub fn rewrites(&self) -> &[String] {
         &self.rewrites
@@ -136,20 +184,7 @@ impl Backend for TractBackend {
     }
 
     fn run(&mut self, input: &NetworkInput) -> Result<NetworkOutput> {
-        if (input.height, input.width) != (self.height, self.width) {
-            return Err(Error::Invalid(format!(
-                "network input is {}x{}, the graph takes {}x{}",
-                input.width, input.height, self.width, self.height
-            )));
-        }
-        let (h, w) = (self.height, self.width);
-        let tensor = |data: &[f32], c: usize| {
-            tract_ndarray::Array4::from_shape_vec((1, c, h, w), data.to_vec())
-                .map(|a| a.into_tensor().into_tvalue())
-                .map_err(|e| Error::Invalid(format!("input tensor: {e}")))
-        };
-        let by_role = [tensor(&input.top, 3)?, tensor(&input.bottom, 3)?, tensor(&input.polar, 1)?];
-        let inputs: TVec<TValue> = self.order.iter().map(|&k| by_role[k].clone()).collect();
+        let inputs = self.inputs(input)?;
         let out = self
             .plan
             .run(inputs)
