@@ -39,12 +39,14 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
     let (notes, name, rewritten) = run(true);
     assert!(plain_notes.is_empty() && plain_name.contains("plain graph"), "{plain_name}");
     assert!(notes.iter().any(|n| n.starts_with("regression")), "{notes:?}");
-    assert!(name.contains("1 exact graph rewrite"), "{name}");
-    // The regression rewrite leaves the cost untouched and changes only the order of sums.
-    assert_eq!(plain.cost, rewritten.cost);
+    assert!(notes.iter().any(|n| n.starts_with("deconvolution: 6 ")), "{notes:?}");
+    assert!(name.contains("2 exact graph rewrites"), "{name}");
+    // Exact rewrites: only the order of the sums changes.
+    let (cmax, c999) = cost_diff(&rewritten.cost, &plain.cost);
     let (dmax, d999, d50) = disparity_diff(&rewritten.disparity, &plain.disparity);
-    eprintln!("rewritten vs plain graph, disparity (deg): diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
-    assert!(dmax < 1e-4, "max disparity difference {dmax:.2e} deg");
+    eprintln!("rewritten vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
+    assert!(cmax < 1e-5, "cost differs by {cmax:.2e} of its range");
+    assert!(d999 < 1e-4 && dmax < 1e-3, "disparity differs: max {dmax:.2e}, 99.9% {d999:.2e} deg");
     // And against PyTorch, as the plain graph is.
     let (pmax, p999, _) = disparity_diff(&rewritten.disparity, &npy_vec("disparity.npy"));
     assert!(p999 < 1e-3 && pmax < 1e-2, "vs PyTorch: max {pmax:.2e}, 99.9% {p999:.2e}");

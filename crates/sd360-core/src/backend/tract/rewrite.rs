@@ -9,6 +9,12 @@
 //!   rows by band of output rows, each band's softmax and expectation follow at once, so no more
 //!   than one band of the volume ever exists and the work is three matrix products.
 //!
+//! - **Transposed convolutions** ([`deconvolutions`]). tract runs a `ConvTranspose` as a matrix
+//!   product and a scatter-add (`DeconvSum`) that took a quarter of a CPU run. A stride-2,
+//!   3x3x3, pad-1 transposed convolution is eight ordinary convolutions, one per parity of the
+//!   output coordinates (1 tap on even, 2 taps on odd positions per axis; 27 taps in all, no
+//!   multiplications by inserted zeros), whose outputs interleave into the result.
+//!
 //! A rewrite that does not find its pattern leaves the graph as it is; the parity tests compare
 //! the rewritten graph with the plain one (`TractOptions::rewrite`).
 
@@ -25,6 +31,10 @@ pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
     let mut applied = Vec::new();
     if let Some(note) = regression(graph, BAND_ELEMENTS)? {
         applied.push(note);
+    }
+    let n = deconvolutions(graph);
+    if n > 0 {
+        applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each"));
     }
     Ok(applied)
 }
@@ -167,6 +177,119 @@ fn find_regression(g: &pb::GraphProto) -> Option<RegressionMatch> {
         return None; // bins must lie along the (post-gather) bin axis
     }
     Some(RegressionMatch { nodes: [rz, ga, sm, mu, rs], cost, bins, n, d, h, w, k, out_h, out_w })
+}
+
+/// Rewrites every stride-2, 3x3x3, pad-1 `ConvTranspose` with initializer weights; returns how many.
+pub fn deconvolutions(g: &mut pb::GraphProto) -> usize {
+    let mut count = 0;
+    let mut nodes = Vec::with_capacity(g.node.len());
+    let mut inits = Vec::new();
+    for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
+        match deconv_as_convs(g, &nd, &format!("sd360_deconv{i}")) {
+            Some((mut new, mut t)) => {
+                nodes.append(&mut new);
+                inits.append(&mut t);
+                count += 1;
+            }
+            None => nodes.push(nd),
+        }
+    }
+    g.node = nodes;
+    g.initializer.extend(inits);
+    count
+}
+
+fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(Vec<pb::NodeProto>, Vec<pb::TensorProto>)> {
+    if nd.op_type != "ConvTranspose" || nd.input.len() < 2 || nd.output.len() != 1 {
+        return None;
+    }
+    let ints = |a: &str| attr(nd, a).map(|a| a.ints.clone());
+    let is = |a: &str, v: &[i64]| ints(a).is_none_or(|x| x == v);
+    if attr(nd, "group").is_some_and(|a| a.i != 1)
+        || attr(nd, "output_shape").is_some()
+        || attr(nd, "auto_pad").is_some_and(|a| !a.s.is_empty() && a.s != b"NOTSET")
+        || ints("strides")? != [2, 2, 2]
+        || ints("kernel_shape").is_some_and(|k| k != [3, 3, 3])
+        || ints("pads")? != [1; 6]
+        || !is("dilations", &[1, 1, 1])
+    {
+        return None;
+    }
+    let out_pad = ints("output_padding").unwrap_or_else(|| vec![0; 3]);
+    if out_pad.len() != 3 || out_pad.iter().any(|&v| v != 0 && v != 1) {
+        return None;
+    }
+    let (wdims, w) = initializer_f32(g, &nd.input[1])?;
+    let [cin, cout, 3, 3, 3] = <[i64; 5]>::try_from(wdims).ok()? else { return None };
+    let (cin, cout) = (cin as usize, cout as usize);
+    let bias = match nd.input.get(2).filter(|b| !b.is_empty()) {
+        Some(b) => Some(initializer_f32(g, b).filter(|(d, _)| d == &[cout as i64])?.1),
+        None => None,
+    };
+    let shape = static_shape(g, &nd.input[0])?;
+    let [n, c, ld, lh, lw] = <[usize; 5]>::try_from(shape).ok()?;
+    if c != cin {
+        return None;
+    }
+    // Taps of the transposed kernel that reach an output of parity `odd`, in the order of the
+    // inputs x[m], x[m + 1] they multiply (out[2m] = x[m]·w1; out[2m+1] = x[m]·w2 + x[m+1]·w0).
+    let taps = |odd: usize| -> &'static [usize] { if odd == 1 { &[2, 0] } else { &[1] } };
+    let name = |s: &str| format!("{p}/{s}");
+    let (mut nodes, mut inits) = (Vec::new(), Vec::new());
+    if let Some(b) = &bias {
+        inits.push(f32_tensor(&name("bias"), &[cout], b.clone()));
+    }
+    let mut parts = Vec::new();
+    for parity in 0..8 {
+        let (pd, ph, pw) = (parity >> 2, (parity >> 1) & 1, parity & 1);
+        let (td, th, tw) = (taps(pd), taps(ph), taps(pw));
+        let mut k = Vec::with_capacity(cout * cin * td.len() * th.len() * tw.len());
+        for co in 0..cout {
+            for ci in 0..cin {
+                for &a in td {
+                    for &b in th {
+                        for &e in tw {
+                            k.push(w[(((ci * cout + co) * 3 + a) * 3 + b) * 3 + e]);
+                        }
+                    }
+                }
+            }
+        }
+        let t = |s: &str| name(&format!("p{parity}/{s}"));
+        inits.push(f32_tensor(&t("weight"), &[cout, cin, td.len(), th.len(), tw.len()], k));
+        let mut inputs = vec![nd.input[0].clone(), t("weight")];
+        if bias.is_some() {
+            inputs.push(name("bias"));
+        }
+        let refs: Vec<&str> = inputs.iter().map(String::as_str).collect();
+        let pads = [0, 0, 0, pd as i64, ph as i64, pw as i64];
+        let kernel = [td.len() as i64, th.len() as i64, tw.len() as i64];
+        nodes.push(node("Conv", &refs, &[&t("out")], vec![attr_ints("kernel_shape", &kernel), attr_ints("pads", &pads)]));
+        inits.push(i64_tensor(&t("shape"), &[6], &[n as i64, cout as i64, ld as i64, lh as i64, lw as i64, 1]));
+        nodes.push(node("Reshape", &[&t("out"), &t("shape")], &[&t("col")], vec![]));
+        parts.push(t("col"));
+    }
+    let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
+    nodes.push(node("Concat", &refs, &[&name("parities")], vec![attr_int("axis", 5)]));
+    let dims = [n, cout, ld, lh, lw, 2, 2, 2].map(|v| v as i64);
+    inits.push(i64_tensor(&name("split_shape"), &[8], &dims));
+    nodes.push(node("Reshape", &[&name("parities"), &name("split_shape")], &[&name("split")], vec![]));
+    nodes.push(node("Transpose", &[&name("split")], &[&name("interleaved")], vec![attr_ints("perm", &[0, 1, 2, 5, 3, 6, 4, 7])]));
+    let full = [n, cout, 2 * ld, 2 * lh, 2 * lw].map(|v| v as i64);
+    inits.push(i64_tensor(&name("full_shape"), &[5], &full));
+    let out = nd.output[0].as_str();
+    if out_pad == [1, 1, 1] {
+        nodes.push(node("Reshape", &[&name("interleaved"), &name("full_shape")], &[out], vec![]));
+    } else {
+        // output_padding 0 on an axis: the result has 2L - 1 positions there, the last odd one cut.
+        nodes.push(node("Reshape", &[&name("interleaved"), &name("full_shape")], &[&name("full")], vec![]));
+        let ends: Vec<i64> = [ld, lh, lw].iter().zip(&out_pad).map(|(&l, &o)| (2 * l) as i64 - 1 + o).collect();
+        inits.push(i64_tensor(&name("starts"), &[3], &[0, 0, 0]));
+        inits.push(i64_tensor(&name("ends"), &[3], &ends));
+        inits.push(i64_tensor(&name("axes"), &[3], &[2, 3, 4]));
+        nodes.push(node("Slice", &[&name("full"), &name("starts"), &name("ends"), &name("axes")], &[out], vec![]));
+    }
+    Some((nodes, inits))
 }
 
 /// `[n_out][n_in]` weights of 1-D linear interpolation with half-pixel centres, edges clamped
