@@ -11,7 +11,7 @@ use super::has_extension;
 use crate::args::{BenchArgs, BenchBackend, BenchWorkerArgs};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use sd360_core::backend::{self, Backend, Choice};
+use sd360_core::backend::{self, Backend};
 use sd360_core::io::color::ColorImage;
 use sd360_core::model::Model;
 use sd360_core::pipeline::Estimator;
@@ -46,10 +46,8 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let info = model.info.clone();
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
-        BenchBackend::Cpu => backend::open(&model, Choice::Cpu, a.threads)?.0,
-        BenchBackend::CpuPlain => {
-            let options = backend::tract::TractOptions { threads: a.threads, rewrite: false };
-            Box::new(backend::tract::TractBackend::with_options(&model, &options)?)
+        BenchBackend::Cpu | BenchBackend::CpuPlain => {
+            Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
         BenchBackend::Gpu => {
             let options = backend::wgpu::GpuOptions { allow_software: true, ..Default::default() };
@@ -122,11 +120,15 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
 
 const MIB: f64 = 1024.0 * 1024.0;
 
+/// `cpu` is tract with our graph rewrites, `cpu-plain` without them.
+fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
+    backend::tract::TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain }
+}
+
 /// One more run of a freshly planned tract backend (after the memory peaks were read), timing
 /// every node: seconds per operator kind, and the slowest nodes.
 fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Result<Value> {
-    let options = backend::tract::TractOptions { threads: a.threads, rewrite: a.backend == BenchBackend::Cpu };
-    let tract = backend::tract::TractBackend::with_options(&Model::from_path(&a.model)?, &options)?;
+    let tract = backend::tract::TractBackend::with_options(&Model::from_path(&a.model)?, &tract_options(a))?;
     let mut nodes = tract.profile(input)?;
     let total: f64 = nodes.iter().map(|n| n.seconds).sum();
     let mut by_op: Vec<(String, f64, usize)> = Vec::new();

@@ -170,11 +170,9 @@ fn find_regression(g: &pb::GraphProto) -> Option<RegressionMatch> {
     let [n, one, d, h, w] = <[usize; 5]>::try_from(shape).ok()?;
     let sizes: Vec<usize> = sizes.iter().map(|&s| usize::try_from(s).ok()).collect::<Option<_>>()?;
     let [sn, s1, k, out_h, out_w] = <[usize; 5]>::try_from(sizes).ok()?;
-    if (sn, s1, one) != (n, 1, 1) || bins.len() != k || bins_dims.iter().product::<i64>() as usize != k {
+    // The bins lie along the (post-gather) bin axis.
+    if (sn, s1, one) != (n, 1, 1) || bins.len() != k || bins_dims != [1, k as i64, 1, 1] {
         return None;
-    }
-    if bins_dims.len() != 4 || bins_dims[1] as usize != k {
-        return None; // bins must lie along the (post-gather) bin axis
     }
     Some(RegressionMatch { nodes: [rz, ga, sm, mu, rs], cost, bins, n, d, h, w, k, out_h, out_w })
 }
