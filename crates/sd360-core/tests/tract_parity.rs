@@ -40,13 +40,16 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
     assert!(plain_notes.is_empty() && plain_name.contains("plain graph"), "{plain_name}");
     assert!(notes.iter().any(|n| n.starts_with("regression")), "{notes:?}");
     assert!(notes.iter().any(|n| n.starts_with("deconvolution: 6 ")), "{notes:?}");
-    assert!(name.contains("2 exact graph rewrites"), "{name}");
-    // Exact rewrites: only the order of the sums changes.
+    assert!(notes.iter().any(|n| n.starts_with("cost volume: ")), "{notes:?}");
+    assert!(name.contains("3 exact graph rewrites"), "{name}");
+    // Exact rewrites: only the order of the sums changes (the cost-volume split sums kernel taps
+    // before multiplying: cost 2.7e-6, disparity 99.9 % 1.4e-4 deg; a wrong tap set gives 0.36
+    // and 23 deg).
     let (cmax, c999) = cost_diff(&rewritten.cost, &plain.cost);
     let (dmax, d999, d50) = disparity_diff(&rewritten.disparity, &plain.disparity);
     eprintln!("rewritten vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
     assert!(cmax < 1e-5, "cost differs by {cmax:.2e} of its range");
-    assert!(d999 < 1e-4 && dmax < 1e-3, "disparity differs: max {dmax:.2e}, 99.9% {d999:.2e} deg");
+    assert!(d999 < 5e-4 && dmax < 2e-3, "disparity differs: max {dmax:.2e}, 99.9% {d999:.2e} deg");
     // And against PyTorch, as the plain graph is.
     let (pmax, p999, _) = disparity_diff(&rewritten.disparity, &npy_vec("disparity.npy"));
     assert!(p999 < 1e-3 && pmax < 1e-2, "vs PyTorch: max {pmax:.2e}, 99.9% {p999:.2e}");

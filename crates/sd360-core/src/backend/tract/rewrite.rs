@@ -15,6 +15,15 @@
 //!   output coordinates (1 tap on even, 2 taps on odd positions per axis; 27 taps in all, no
 //!   multiplications by inserted zeros), whose outputs interleave into the result.
 //!
+//! - **The cost volume's top half** ([`top_half`]). Level i of the learnable cost volume is
+//!   `concat(top, S^i(bottom))`: its top-image half is the same at every level. The first 3-D
+//!   convolution of the aggregation applied to that half is therefore a 2-D convolution of the
+//!   top features with the kernel summed over its depth taps (over the taps that stay inside the
+//!   volume: the first and last levels miss one under zero padding), computed once instead of at
+//!   every level. What remains is a 3-D convolution of the bottom half alone, and the 64-channel
+//!   volume is never built: half the FLOPs of the network's costliest layer and two volumes of
+//!   memory fewer.
+//!
 //! A rewrite that does not find its pattern leaves the graph as it is; the parity tests compare
 //! the rewritten graph with the plain one (`TractOptions::rewrite`).
 
@@ -30,6 +39,9 @@ pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
     let mut applied = Vec::new();
     if let Some(note) = regression(graph, BAND_ELEMENTS)? {
+        applied.push(note);
+    }
+    if let Some(note) = top_half(graph) {
         applied.push(note);
     }
     let n = deconvolutions(graph);
@@ -175,6 +187,190 @@ fn find_regression(g: &pb::GraphProto) -> Option<RegressionMatch> {
         return None;
     }
     Some(RegressionMatch { nodes: [rz, ga, sm, mu, rs], cost, bins, n, d, h, w, k, out_h, out_w })
+}
+
+/// The first aggregation convolution split into a once-per-tap 2-D convolution of the top
+/// features and a 3-D convolution of the bottom-feature volume; `None` when the pattern is absent.
+pub fn top_half(g: &mut pb::GraphProto) -> Option<String> {
+    let m = find_top_half(g)?;
+    let TopHalfMatch { conv, remove, top, top_first, bottoms, axes, co, c, weight, bias } = m;
+    let levels = bottoms.len();
+    let p = "sd360_top_half";
+    let name = |s: &str| format!("{p}/{s}");
+    let out = g.node[conv].output[0].clone();
+    let cin = 2 * c;
+    // weight[o][ci][kd][kh][kw], the top half at channels `top0..top0 + c`.
+    let top0 = if top_first { 0 } else { c };
+    let bottom0 = c - top0;
+    let at = |o: usize, ci: usize, kd: usize, k2: usize| weight[((o * cin + ci) * 3 + kd) * 9 + k2];
+    let mut bottom_w = Vec::with_capacity(co * c * 27);
+    for o in 0..co {
+        for ci in 0..c {
+            for kd in 0..3 {
+                bottom_w.extend((0..9).map(|k2| at(o, bottom0 + ci, kd, k2)));
+            }
+        }
+    }
+    // The depth taps a level sees under zero padding: the first level has no level above it
+    // (tap 0 reads level -1), the last none below (tap 2 reads level L).
+    let summed = |taps: &[usize]| -> Vec<f32> {
+        let mut w = Vec::with_capacity(co * c * 9);
+        for o in 0..co {
+            for ci in 0..c {
+                w.extend((0..9).map(|k2| taps.iter().map(|&kd| at(o, top0 + ci, kd, k2) as f64).sum::<f64>() as f32));
+            }
+        }
+        w
+    };
+    let mut inits = vec![
+        f32_tensor(&name("bottom_weight"), &[co, c, 3, 3, 3], bottom_w),
+        i64_tensor(&name("axes"), &[1], &[axes]),
+        i64_tensor(&name("repeat"), &[5], &[1, 1, levels as i64 - 2, 1, 1]),
+    ];
+    let mut new = Vec::new();
+    let unsqueezed: Vec<String> = (0..levels).map(|i| name(&format!("level{i}"))).collect();
+    for (b, u) in bottoms.iter().zip(&unsqueezed) {
+        new.push(node("Unsqueeze", &[b, &name("axes")], &[u], vec![]));
+    }
+    let refs: Vec<&str> = unsqueezed.iter().map(String::as_str).collect();
+    new.push(node("Concat", &refs, &[&name("bottom_volume")], vec![attr_int("axis", 2)]));
+    let mut inputs = vec![name("bottom_volume"), name("bottom_weight")];
+    if let Some(b) = bias {
+        inits.push(f32_tensor(&name("bias"), &[co], b));
+        inputs.push(name("bias"));
+    }
+    let refs: Vec<&str> = inputs.iter().map(String::as_str).collect();
+    let conv3 = vec![attr_ints("kernel_shape", &[3, 3, 3]), attr_ints("pads", &[1; 6])];
+    new.push(node("Conv", &refs, &[&name("bottom_conv")], conv3));
+    let mut parts = Vec::new();
+    for (part, taps) in [("first", &[1, 2][..]), ("middle", &[0, 1, 2]), ("last", &[0, 1])] {
+        let t = |s: &str| name(&format!("{part}/{s}"));
+        inits.push(f32_tensor(&t("weight"), &[co, c, 3, 3], summed(taps)));
+        let conv2 = vec![attr_ints("kernel_shape", &[3, 3]), attr_ints("pads", &[1; 4])];
+        new.push(node("Conv", &[&top, &t("weight")], &[&t("conv")], conv2));
+        new.push(node("Unsqueeze", &[&t("conv"), &name("axes")], &[&t("level")], vec![]));
+        parts.push(t("level"));
+    }
+    // The middle levels share one value: broadcast along depth.
+    new.push(node("Expand", &[&parts[1], &name("repeat")], &[&name("middle/levels")], vec![]));
+    parts[1] = name("middle/levels");
+    let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
+    new.push(node("Concat", &refs, &[&name("top_volume")], vec![attr_int("axis", 2)]));
+    new.push(node("Add", &[&name("bottom_conv"), &name("top_volume")], &[&out], vec![]));
+
+    let removed: Vec<String> = remove.iter().flat_map(|&i| g.node[i].output.clone()).collect();
+    g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
+    // The new nodes go where the first removed node was: everything they read is made before it.
+    let first = *remove.iter().min()?;
+    let mut kept: Vec<pb::NodeProto> = Vec::with_capacity(g.node.len() + new.len());
+    for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
+        if i == first {
+            kept.append(&mut new);
+        }
+        if !remove.contains(&i) {
+            kept.push(nd);
+        }
+    }
+    g.node = kept;
+    g.initializer.extend(inits);
+    Some(format!(
+        "cost volume: the first 3-D convolution's top-image half as three 2-D convolutions, \
+         its {c}-channel bottom half over {levels} levels (no {cin}-channel volume)"
+    ))
+}
+
+struct TopHalfMatch {
+    /// The 3-D convolution, and every node the rewrite replaces (the convolution included).
+    conv: usize,
+    remove: Vec<usize>,
+    top: String,
+    /// Whether the top features come first in each level's concatenation.
+    top_first: bool,
+    bottoms: Vec<String>,
+    axes: i64,
+    co: usize,
+    c: usize,
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+}
+
+fn find_top_half(g: &pb::GraphProto) -> Option<TopHalfMatch> {
+    let producer = |name: &str| g.node.iter().position(|nd| nd.output.iter().any(|o| o == name));
+    let single_use = |name: &str| {
+        let uses = g.node.iter().flat_map(|nd| &nd.input).filter(|i| *i == name).count();
+        uses == 1 && !g.output.iter().any(|o| o.name == name)
+    };
+    // The first 3-D convolution whose input is a stack of level concatenations.
+    g.node.iter().enumerate().find_map(|(ci, nd)| {
+        if nd.op_type != "Conv" || nd.input.len() < 2 || nd.output.len() != 1 {
+            return None;
+        }
+        let ints = |a: &str| attr(nd, a).map(|a| a.ints.clone());
+        let is = |a: &str, v: &[i64]| ints(a).is_none_or(|x| x == v);
+        if attr(nd, "group").is_some_and(|a| a.i != 1)
+            || attr(nd, "auto_pad").is_some_and(|a| !a.s.is_empty() && a.s != b"NOTSET")
+            || ints("pads")? != [1; 6]
+            || !is("kernel_shape", &[3, 3, 3])
+            || !is("strides", &[1, 1, 1])
+            || !is("dilations", &[1, 1, 1])
+        {
+            return None;
+        }
+        let (wdims, weight) = initializer_f32(g, &nd.input[1])?;
+        let [co, cin, 3, 3, 3] = <[i64; 5]>::try_from(wdims).ok()? else { return None };
+        let (co, cin) = (co as usize, cin as usize);
+        let bias = match nd.input.get(2).filter(|b| !b.is_empty()) {
+            Some(b) => Some(initializer_f32(g, b).filter(|(d, _)| d == &[co as i64])?.1),
+            None => None,
+        };
+        let si = producer(&nd.input[0])?;
+        let stack = &g.node[si];
+        if stack.op_type != "Concat" || attr(stack, "axis")?.i != 2 || !single_use(&nd.input[0]) {
+            return None;
+        }
+        let levels = stack.input.len();
+        if levels < 3 || cin % 2 != 0 {
+            return None;
+        }
+        let c = cin / 2;
+        let mut remove = vec![ci, si];
+        let mut pairs = Vec::with_capacity(levels);
+        let mut axes = None;
+        for s in &stack.input {
+            let ui = producer(s)?;
+            let un = &g.node[ui];
+            let ax = initializer_i64(g, un.input.get(1)?)?;
+            if un.op_type != "Unsqueeze" || !matches!(ax[..], [2] | [-3]) || !single_use(s) {
+                return None;
+            }
+            axes.get_or_insert(ax[0]);
+            let ki = producer(&un.input[0])?;
+            let cat = &g.node[ki];
+            if cat.op_type != "Concat" || attr(cat, "axis")?.i != 1 || cat.input.len() != 2 {
+                return None;
+            }
+            remove.push(ui);
+            if single_use(&un.input[0]) {
+                remove.push(ki);
+            }
+            pairs.push((cat.input[0].clone(), cat.input[1].clone()));
+        }
+        let top_first = pairs.iter().all(|p| p.0 == pairs[0].0);
+        if !top_first && !pairs.iter().all(|p| p.1 == pairs[0].1) {
+            return None;
+        }
+        let (top, bottoms): (String, Vec<String>) = if top_first {
+            (pairs[0].0.clone(), pairs.iter().map(|p| p.1.clone()).collect())
+        } else {
+            (pairs[0].1.clone(), pairs.iter().map(|p| p.0.clone()).collect())
+        };
+        // Both halves 4-D with c channels: a volume whose level is [top, bottom_i].
+        let channels = |v: &str| static_shape(g, v).filter(|s| s.len() == 4).map(|s| s[1]);
+        if channels(&top)? != c || bottoms.iter().any(|b| channels(b) != Some(c)) {
+            return None;
+        }
+        Some(TopHalfMatch { conv: ci, remove, top, top_first, bottoms, axes: axes?, co, c, weight, bias })
+    })
 }
 
 /// Rewrites every stride-2, 3x3x3, pad-1 `ConvTranspose` with initializer weights; returns how many.

@@ -1,0 +1,71 @@
+#!/usr/bin/env python3
+"""The shipped model on pairs it was not trained on, without ground truth: a picture to look at.
+
+    .venv/bin/python scripts/realworld_figure.py TOP_DIR BOTTOM_DIR [-o docs/figures/realworld.png]
+
+runs `sd360 infer` over the matching file names of TOP_DIR and BOTTOM_DIR (for example the
+`image_up`/`image_down` folders of a dataset in the paper's layout, such as the real-world and
+Matterport3D/Stanford3D examples of the public 360SD-Net repository) and writes one row per pair:
+the top image and the predicted depth on a log colour scale (warm = near). Prints the depth
+quantiles of each pair, since a picture of depth without a scale hides gross errors.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from readme_figures import ROOT, colour, label, read_depth, run  # noqa: E402
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("top_dir", type=Path)
+    p.add_argument("bottom_dir", type=Path)
+    p.add_argument("-o", "--out", type=Path, default=ROOT / "docs" / "figures" / "realworld.png")
+    p.add_argument("--sd360", type=Path, default=ROOT / "target" / "release" / "sd360")
+    p.add_argument("--model", type=Path, help="default: the model built into sd360")
+    p.add_argument("--width", type=int, default=512, help="width of each panel in the sheet")
+    p.add_argument("--range", type=float, nargs=2, default=(0.5, 10.0), metavar=("NEAR", "FAR"),
+                   help="depth colour scale in metres (log), the same for every row")
+    a = p.parse_args(argv)
+    for f in (a.top_dir, a.bottom_dir, a.sd360):
+        if not f.exists():
+            raise SystemExit(f"{f}: not found")
+    names = sorted(f.name for f in a.top_dir.iterdir() if (a.bottom_dir / f.name).is_file())
+    if not names:
+        raise SystemExit(f"{a.top_dir}, {a.bottom_dir}: no file names in common")
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        model = ["--model", a.model] if a.model else []
+        run(a.sd360, "infer", "--top-dir", a.top_dir, "--bottom-dir", a.bottom_dir, "--out-dir", tmp,
+            "--outputs", "depth", *model)
+        for name in names:
+            stem = Path(name).stem
+            depth = read_depth(next(Path(tmp).glob(f"{stem}.depth.*")))
+            q = np.nanquantile(np.where(depth > 0, depth, np.nan), [0.05, 0.5, 0.95])
+            print(f"{name}: depth 5/50/95 % quantiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m")
+            top = np.asarray(Image.open(a.top_dir / name).convert("RGB"))
+            h = a.width // 2
+            rows.append([
+                label(top, f"{name}: top image").resize((a.width, h)),
+                label(colour(depth, *a.range), f"depth, {a.range[0]:g}-{a.range[1]:g} m log scale").resize((a.width, h)),
+            ])
+    sheet = Image.new("RGB", (2 * a.width, len(rows) * (a.width // 2)))
+    for r, row in enumerate(rows):
+        for c, im in enumerate(row):
+            sheet.paste(im, (c * a.width, r * (a.width // 2)))
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    sheet.save(a.out)
+    print(a.out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
