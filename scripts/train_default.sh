@@ -10,6 +10,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 budget=${1:-7000}   # seconds of training in this invocation
 train_count=${TRAIN_COUNT:-3000}
+threads=${TRAIN_THREADS:-$(nproc)}  # 1 leaves a core to builds: two torch threads sharing a core with
+# a compiler stall each other at every barrier (steps 6x slower), one thread alone loses little
 data=data/synth256
 splits=(val:48 test:100 "train:$train_count")
 complete=1
@@ -25,7 +27,7 @@ if [ "$complete" = 0 ]; then  # the release build takes minutes: only when somet
 fi
 mkdir -p runs
 cd python-export
-PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$(nproc)" train --data "../$data" \
+PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --data "../$data" \
   --out ../runs/default256 --dataset-name "sd360-synth v1 rooms, 256x512, seed 2026" \
   --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
   --epochs 40 --lr-decay-epoch 32 --lcv-freeze-epochs 4 \

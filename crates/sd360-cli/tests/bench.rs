@@ -78,5 +78,8 @@ fn bench_profiles_tract_and_times_the_plain_graph_next_to_the_rewritten_one() {
         let by_op: f64 = p["by_op"].as_array().unwrap().iter().map(|e| e["seconds"].as_f64().unwrap()).sum();
         assert!(total > 0.0 && (by_op - total).abs() < 1e-9 * total.max(1.0), "{p}");
         assert!(p["by_op"].as_array().unwrap().iter().any(|e| e["op"].as_str().unwrap().contains("Conv")), "{p}");
+        // The tensor peak holds at least the largest output.
+        let live = p["tensor_peak"]["live_mib"].as_f64().unwrap();
+        assert!(live > 0.0 && live >= p["largest_outputs"][0]["output_mib"].as_f64().unwrap(), "{p}");
     }
 }

@@ -142,9 +142,18 @@ fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Resul
         }
     }
     by_op.sort_by(|x, y| y.1.total_cmp(&x.1));
+    let mib = |b: u64| b as f64 / (1 << 20) as f64;
+    // Where the tensors alive at once weigh most (what bounds the peak memory), with the
+    // largest single outputs: the order in which to attack the memory.
+    let peak = nodes.iter().max_by_key(|n| n.live_bytes).map(|n| json!({"op": n.op, "name": n.name, "live_mib": mib(n.live_bytes)}));
+    let mut largest: Vec<&backend::tract::NodeTime> = nodes.iter().collect();
+    largest.sort_by_key(|n| std::cmp::Reverse(n.output_bytes));
+    let largest: Vec<Value> = largest.iter().take(8).map(|n| json!({"op": n.op, "name": n.name, "output_mib": mib(n.output_bytes)})).collect();
     nodes.sort_by(|x, y| y.seconds.total_cmp(&x.seconds));
     Ok(json!({
         "total_s": total,
+        "tensor_peak": peak,
+        "largest_outputs": largest,
         "by_op": by_op.iter().map(|(op, s, n)| json!({"op": op, "seconds": s, "nodes": n})).collect::<Vec<_>>(),
         "slowest": nodes.iter().take(12).map(|n| json!({"op": n.op, "name": n.name, "seconds": n.seconds})).collect::<Vec<_>>(),
     }))
@@ -166,6 +175,16 @@ fn print_profiles(report: &Value) {
         println!("  slowest nodes:");
         for e in p["slowest"].as_array().into_iter().flatten().take(6) {
             println!("    {:<24} {:>8.3} s  {}", e["op"].as_str().unwrap_or(""), e["seconds"].as_f64().unwrap_or(0.0), e["name"].as_str().unwrap_or(""));
+        }
+        let peak = &p["tensor_peak"];
+        println!(
+            "  tensors alive at once: at most {:.0} MiB, while {} ran ({}); largest outputs:",
+            peak["live_mib"].as_f64().unwrap_or(0.0),
+            peak["name"].as_str().unwrap_or("?"),
+            peak["op"].as_str().unwrap_or("?")
+        );
+        for e in p["largest_outputs"].as_array().into_iter().flatten().take(4) {
+            println!("    {:<24} {:>8.1} MiB  {}", e["op"].as_str().unwrap_or(""), e["output_mib"].as_f64().unwrap_or(0.0), e["name"].as_str().unwrap_or(""));
         }
     }
 }

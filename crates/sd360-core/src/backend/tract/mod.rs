@@ -33,6 +33,13 @@ pub struct NodeTime {
     /// The node's name, derived from the ONNX node it came from.
     pub name: String,
     pub seconds: f64,
+    /// Bytes of the tensors the node produced.
+    pub output_bytes: u64,
+    /// Bytes of all tensors alive while the node ran: its inputs, its outputs and every earlier
+    /// output still waiting for a later node (tract frees a value after its last use). Scratch
+    /// space inside an operator is not counted, and a reshape that reuses its input's buffer is
+    /// counted twice: a bound on where the memory goes, not a measurement.
+    pub live_bytes: u64,
 }
 
 /// How the CPU backend is set up.
@@ -137,16 +144,32 @@ impl TractBackend {
         let inputs = self.inputs(input)?;
         let mut state = TypedSimpleState::new(&self.plan)
             .map_err(|e| Error::Invalid(format!("tract state: {e:#}")))?;
+        // The last node (in execution order) that reads each node's outputs.
+        let model = self.plan.model();
+        let order = self.plan.order_without_consts();
+        let mut last_use = vec![usize::MAX; model.nodes().len()];
+        for (step, &id) in order.iter().enumerate() {
+            for i in &model.node(id).inputs {
+                last_use[i.node] = step;
+            }
+        }
+        for o in model.output_outlets().map_err(|e| Error::Invalid(format!("tract outputs: {e:#}")))? {
+            last_use[o.node] = usize::MAX - 1; // kept to the end
+        }
         let mut times = Vec::new();
+        let mut alive: Vec<(usize, u64)> = Vec::new(); // (node id, bytes) of outputs not yet freed
+        let mut step = 0;
         state
             .run_plan_with_eval(inputs, |ctx, op_state, node, values| {
                 let start = std::time::Instant::now();
                 let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, values);
-                times.push(NodeTime {
-                    op: node.op().name().to_string(),
-                    name: node.name.clone(),
-                    seconds: start.elapsed().as_secs_f64(),
-                });
+                let seconds = start.elapsed().as_secs_f64();
+                let output_bytes = out.as_ref().map_or(0, |o| o.iter().map(|t| t.volume() as u64 * t.datum_type().size_of() as u64).sum());
+                alive.push((node.id, output_bytes));
+                let live_bytes = alive.iter().map(|a| a.1).sum();
+                times.push(NodeTime { op: node.op().name().to_string(), name: node.name.clone(), seconds, output_bytes, live_bytes });
+                alive.retain(|&(id, _)| last_use[id] > step && last_use[id] != usize::MAX);
+                step += 1;
                 out
             })
             .map_err(|e| Error::Invalid(format!("tract failed to run the model: {e:#}")))?;
