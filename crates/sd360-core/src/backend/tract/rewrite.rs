@@ -225,7 +225,6 @@ pub fn top_half(g: &mut pb::GraphProto) -> Option<String> {
     let mut inits = vec![
         f32_tensor(&name("bottom_weight"), &[co, c, 3, 3, 3], bottom_w),
         i64_tensor(&name("axes"), &[1], &[axes]),
-        i64_tensor(&name("repeat"), &[5], &[1, 1, levels as i64 - 2, 1, 1]),
     ];
     let mut new = Vec::new();
     let unsqueezed: Vec<String> = (0..levels).map(|i| name(&format!("level{i}"))).collect();
@@ -251,11 +250,13 @@ pub fn top_half(g: &mut pb::GraphProto) -> Option<String> {
         new.push(node("Unsqueeze", &[&t("conv"), &name("axes")], &[&t("level")], vec![]));
         parts.push(t("level"));
     }
-    // The middle levels share one value: broadcast along depth.
-    new.push(node("Expand", &[&parts[1], &name("repeat")], &[&name("middle/levels")], vec![]));
-    parts[1] = name("middle/levels");
+    // Level d takes the first, a middle or the last of the three: one gather writes the volume
+    // (an expand of the middle and a concatenation took four times as long in tract).
     let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
-    new.push(node("Concat", &refs, &[&name("top_volume")], vec![attr_int("axis", 2)]));
+    new.push(node("Concat", &refs, &[&name("three_levels")], vec![attr_int("axis", 2)]));
+    let pick: Vec<i64> = (0..levels).map(|d| if d == 0 { 0 } else if d + 1 == levels { 2 } else { 1 }).collect();
+    inits.push(i64_tensor(&name("pick"), &[levels], &pick));
+    new.push(node("Gather", &[&name("three_levels"), &name("pick")], &[&name("top_volume")], vec![attr_int("axis", 2)]));
     new.push(node("Add", &[&name("bottom_conv"), &name("top_volume")], &[&out], vec![]));
 
     let removed: Vec<String> = remove.iter().flat_map(|&i| g.node[i].output.clone()).collect();
