@@ -31,6 +31,7 @@ def main(argv=None) -> int:
     p.add_argument("-o", "--out", type=Path, default=ROOT / "docs" / "figures" / "realworld.png")
     p.add_argument("--sd360", type=Path, default=ROOT / "target" / "release" / "sd360")
     p.add_argument("--model", type=Path, help="default: the model built into sd360")
+    p.add_argument("--threads", type=int, default=0, help="CPU threads for sd360 (0 = one per core)")
     p.add_argument("--width", type=int, default=512, help="width of each panel in the sheet")
     p.add_argument("--range", type=float, nargs=2, default=(0.5, 10.0), metavar=("NEAR", "FAR"),
                    help="depth colour scale in metres (log), the same for every row")
@@ -45,7 +46,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         model = ["--model", a.model] if a.model else []
         run(a.sd360, "infer", "--top-dir", a.top_dir, "--bottom-dir", a.bottom_dir, "--out-dir", tmp,
-            "--outputs", "depth", *model)
+            "--outputs", "depth", "--threads", a.threads, *model)
         for name in names:
             stem = Path(name).stem
             depth = read_depth(next(Path(tmp).glob(f"{stem}.depth.*")))
