@@ -90,21 +90,8 @@ pub fn regression(g: &mut pb::GraphProto, band_elements: usize) -> Result<Option
     let band_refs: Vec<&str> = bands.iter().map(String::as_str).collect();
     new.push(node("Concat", &band_refs, &[&out], vec![attr_int("axis", 1)]));
 
-    let removed: Vec<String> = nodes.iter().flat_map(|&i| g.node[i].output.clone()).collect();
-    g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
     // The new nodes go where the resize was, which keeps the node list topologically sorted.
-    let at = nodes[0];
-    let mut kept: Vec<pb::NodeProto> = Vec::with_capacity(g.node.len() + new.len());
-    for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
-        if i == at {
-            kept.append(&mut new);
-        }
-        if !nodes.contains(&i) {
-            kept.push(nd);
-        }
-    }
-    g.node = kept;
-    g.initializer.extend(inits);
+    splice(g, &nodes, nodes[0], new, inits, &out);
     Ok(Some(format!(
         "regression: trilinear resize, softmax and expectation as matrix products in {} bands of {} rows \
          (no {k}x{out_h}x{out_w} volume)",
@@ -259,21 +246,8 @@ pub fn top_half(g: &mut pb::GraphProto) -> Option<String> {
     new.push(node("Gather", &[&name("three_levels"), &name("pick")], &[&name("top_volume")], vec![attr_int("axis", 2)]));
     new.push(node("Add", &[&name("bottom_conv"), &name("top_volume")], &[&out], vec![]));
 
-    let removed: Vec<String> = remove.iter().flat_map(|&i| g.node[i].output.clone()).collect();
-    g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
     // The new nodes go where the first removed node was: everything they read is made before it.
-    let first = *remove.iter().min()?;
-    let mut kept: Vec<pb::NodeProto> = Vec::with_capacity(g.node.len() + new.len());
-    for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
-        if i == first {
-            kept.append(&mut new);
-        }
-        if !remove.contains(&i) {
-            kept.push(nd);
-        }
-    }
-    g.node = kept;
-    g.initializer.extend(inits);
+    splice(g, &remove, *remove.iter().min()?, new, inits, &out);
     Some(format!(
         "cost volume: the first 3-D convolution's top-image half as three 2-D convolutions, \
          its {c}-channel bottom half over {levels} levels (no {cin}-channel volume)"
@@ -317,13 +291,7 @@ fn find_top_half(g: &pb::GraphProto) -> Option<TopHalfMatch> {
         {
             return None;
         }
-        let (wdims, weight) = initializer_f32(g, &nd.input[1])?;
-        let [co, cin, 3, 3, 3] = <[i64; 5]>::try_from(wdims).ok()? else { return None };
-        let (co, cin) = (co as usize, cin as usize);
-        let bias = match nd.input.get(2).filter(|b| !b.is_empty()) {
-            Some(b) => Some(initializer_f32(g, b).filter(|(d, _)| d == &[co as i64])?.1),
-            None => None,
-        };
+        let ([co, cin], weight, bias) = kernel_3x3x3(g, nd, 0)?;
         let si = producer(&nd.input[0])?;
         let stack = &g.node[si];
         if stack.op_type != "Concat" || attr(stack, "axis")?.i != 2 || !single_use(&nd.input[0]) {
@@ -414,13 +382,7 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
     if out_pad.len() != 3 || out_pad.iter().any(|&v| v != 0 && v != 1) {
         return None;
     }
-    let (wdims, w) = initializer_f32(g, &nd.input[1])?;
-    let [cin, cout, 3, 3, 3] = <[i64; 5]>::try_from(wdims).ok()? else { return None };
-    let (cin, cout) = (cin as usize, cout as usize);
-    let bias = match nd.input.get(2).filter(|b| !b.is_empty()) {
-        Some(b) => Some(initializer_f32(g, b).filter(|(d, _)| d == &[cout as i64])?.1),
-        None => None,
-    };
+    let ([cin, cout], w, bias) = kernel_3x3x3(g, nd, 1)?;
     let shape = static_shape(g, &nd.input[0])?;
     let [n, c, ld, lh, lw] = <[usize; 5]>::try_from(shape).ok()?;
     if c != cin {
@@ -485,6 +447,38 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
         nodes.push(node("Slice", &[&name("full"), &name("starts"), &name("ends"), &name("axes")], &[out], vec![]));
     }
     Some((nodes, inits))
+}
+
+/// Replaces the nodes at `remove` by `new`, inserted at index `at` (which must keep the list
+/// topologically sorted), adds `inits`, and drops the value infos of the removed outputs except
+/// `out`, which the new nodes produce again.
+fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, mut new: Vec<pb::NodeProto>, inits: Vec<pb::TensorProto>, out: &str) {
+    let removed: Vec<String> = remove.iter().flat_map(|&i| g.node[i].output.clone()).collect();
+    g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
+    let mut kept: Vec<pb::NodeProto> = Vec::with_capacity(g.node.len() + new.len());
+    for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
+        if i == at {
+            kept.append(&mut new);
+        }
+        if !remove.contains(&i) {
+            kept.push(nd);
+        }
+    }
+    g.node = kept;
+    g.initializer.extend(inits);
+}
+
+/// A (transposed) convolution's 3x3x3 kernel `[a, b, 3, 3, 3]` and optional bias, both
+/// initializers; the bias must have as many values as axis `bias_axis` (0 or 1) of the kernel.
+fn kernel_3x3x3(g: &pb::GraphProto, nd: &pb::NodeProto, bias_axis: usize) -> Option<([usize; 2], Vec<f32>, Option<Vec<f32>>)> {
+    let (wdims, weight) = initializer_f32(g, nd.input.get(1)?)?;
+    let [a, b, 3, 3, 3] = <[i64; 5]>::try_from(wdims).ok()? else { return None };
+    let dims = [usize::try_from(a).ok()?, usize::try_from(b).ok()?];
+    let bias = match nd.input.get(2).filter(|b| !b.is_empty()) {
+        Some(name) => Some(initializer_f32(g, name).filter(|(d, _)| d == &[dims[bias_axis] as i64])?.1),
+        None => None,
+    };
+    Some((dims, weight, bias))
 }
 
 /// `[n_out][n_in]` weights of 1-D linear interpolation with half-pixel centres, edges clamped
