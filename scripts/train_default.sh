@@ -10,8 +10,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 budget=${1:-7000}   # seconds of training in this invocation
 train_count=${TRAIN_COUNT:-3000}
-threads=${TRAIN_THREADS:-$(nproc)}  # 1 leaves a core to builds: two torch threads sharing a core with
-# a compiler stall each other at every barrier (steps 6x slower), one thread alone loses little
+# 1 leaves a core to builds: two torch threads sharing the cores with a compiler stall each other
+# at every barrier (steps 5-10x slower)
+threads=${TRAIN_THREADS:-$(nproc)}
 data=data/synth256
 splits=(val:48 test:100 "train:$train_count")
 complete=1
