@@ -42,6 +42,7 @@ def main(argv=None) -> int:
     names = sorted(f.name for f in a.top_dir.iterdir() if (a.bottom_dir / f.name).is_file())
     if not names:
         raise SystemExit(f"{a.top_dir}, {a.bottom_dir}: no file names in common")
+    h = a.width // 2  # panels are equirectangular, 2:1
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         model = ["--model", a.model] if a.model else []
@@ -53,15 +54,14 @@ def main(argv=None) -> int:
             q = np.nanquantile(np.where(depth > 0, depth, np.nan), [0.05, 0.5, 0.95])
             print(f"{name}: depth 5/50/95 % quantiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m")
             top = np.asarray(Image.open(a.top_dir / name).convert("RGB"))
-            h = a.width // 2
             rows.append([
                 label(top, f"{name}: top image").resize((a.width, h)),
                 label(colour(depth, *a.range), f"depth, {a.range[0]:g}-{a.range[1]:g} m log scale").resize((a.width, h)),
             ])
-    sheet = Image.new("RGB", (2 * a.width, len(rows) * (a.width // 2)))
+    sheet = Image.new("RGB", (2 * a.width, len(rows) * h))
     for r, row in enumerate(rows):
         for c, im in enumerate(row):
-            sheet.paste(im, (c * a.width, r * (a.width // 2)))
+            sheet.paste(im, (c * a.width, r * h))
     a.out.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(a.out)
     print(a.out)

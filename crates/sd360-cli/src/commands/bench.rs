@@ -142,7 +142,7 @@ fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Resul
         }
     }
     by_op.sort_by(|x, y| y.1.total_cmp(&x.1));
-    let mib = |b: u64| b as f64 / (1 << 20) as f64;
+    let mib = |b: u64| b as f64 / MIB;
     // Where the tensors alive at once weigh most (what bounds the peak memory), with the
     // largest single outputs: the order in which to attack the memory.
     let peak = nodes.iter().max_by_key(|n| n.live_bytes).map(|n| json!({"op": n.op, "name": n.name, "live_mib": mib(n.live_bytes)}));

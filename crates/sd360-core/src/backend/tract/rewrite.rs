@@ -115,11 +115,8 @@ struct RegressionMatch {
 }
 
 fn find_regression(g: &pb::GraphProto) -> Option<RegressionMatch> {
-    let producer = |name: &str| g.node.iter().position(|nd| nd.output.iter().any(|o| o == name));
-    let single_use = |name: &str| {
-        let uses = g.node.iter().flat_map(|nd| &nd.input).filter(|i| *i == name).count();
-        uses == 1 && !g.output.iter().any(|o| o.name == name)
-    };
+    let producer = |name: &str| producer(g, name);
+    let single_use = |name: &str| single_use(g, name);
     let out = g.output.iter().find(|o| o.name == "disparity")?;
     let rs = producer(&out.name)?;
     let reduce = &g.node[rs];
@@ -270,11 +267,8 @@ struct TopHalfMatch {
 }
 
 fn find_top_half(g: &pb::GraphProto) -> Option<TopHalfMatch> {
-    let producer = |name: &str| g.node.iter().position(|nd| nd.output.iter().any(|o| o == name));
-    let single_use = |name: &str| {
-        let uses = g.node.iter().flat_map(|nd| &nd.input).filter(|i| *i == name).count();
-        uses == 1 && !g.output.iter().any(|o| o.name == name)
-    };
+    let producer = |name: &str| producer(g, name);
+    let single_use = |name: &str| single_use(g, name);
     // The first 3-D convolution whose input is a stack of level concatenations.
     g.node.iter().enumerate().find_map(|(ci, nd)| {
         if nd.op_type != "Conv" || nd.input.len() < 2 || nd.output.len() != 1 {
@@ -291,7 +285,7 @@ fn find_top_half(g: &pb::GraphProto) -> Option<TopHalfMatch> {
         {
             return None;
         }
-        let ([co, cin], weight, bias) = kernel_3x3x3(g, nd, 0)?;
+        let Kernel3 { dims: [co, cin], weight, bias } = kernel_3x3x3(g, nd, 0)?;
         let si = producer(&nd.input[0])?;
         let stack = &g.node[si];
         if stack.op_type != "Concat" || attr(stack, "axis")?.i != 2 || !single_use(&nd.input[0]) {
@@ -382,7 +376,7 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
     if out_pad.len() != 3 || out_pad.iter().any(|&v| v != 0 && v != 1) {
         return None;
     }
-    let ([cin, cout], w, bias) = kernel_3x3x3(g, nd, 1)?;
+    let Kernel3 { dims: [cin, cout], weight: w, bias } = kernel_3x3x3(g, nd, 1)?;
     let shape = static_shape(g, &nd.input[0])?;
     let [n, c, ld, lh, lw] = <[usize; 5]>::try_from(shape).ok()?;
     if c != cin {
@@ -468,9 +462,16 @@ fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, mut new: Vec<pb::
     g.initializer.extend(inits);
 }
 
-/// A (transposed) convolution's 3x3x3 kernel `[a, b, 3, 3, 3]` and optional bias, both
-/// initializers; the bias must have as many values as axis `bias_axis` (0 or 1) of the kernel.
-fn kernel_3x3x3(g: &pb::GraphProto, nd: &pb::NodeProto, bias_axis: usize) -> Option<([usize; 2], Vec<f32>, Option<Vec<f32>>)> {
+/// A 3x3x3 kernel `[dims[0], dims[1], 3, 3, 3]` and its optional bias.
+struct Kernel3 {
+    dims: [usize; 2],
+    weight: Vec<f32>,
+    bias: Option<Vec<f32>>,
+}
+
+/// A (transposed) convolution's 3x3x3 kernel and optional bias, both initializers; the bias must
+/// have as many values as axis `bias_axis` (0 or 1) of the kernel.
+fn kernel_3x3x3(g: &pb::GraphProto, nd: &pb::NodeProto, bias_axis: usize) -> Option<Kernel3> {
     let (wdims, weight) = initializer_f32(g, nd.input.get(1)?)?;
     let [a, b, 3, 3, 3] = <[i64; 5]>::try_from(wdims).ok()? else { return None };
     let dims = [usize::try_from(a).ok()?, usize::try_from(b).ok()?];
@@ -478,7 +479,7 @@ fn kernel_3x3x3(g: &pb::GraphProto, nd: &pb::NodeProto, bias_axis: usize) -> Opt
         Some(name) => Some(initializer_f32(g, name).filter(|(d, _)| d == &[dims[bias_axis] as i64])?.1),
         None => None,
     };
-    Some((dims, weight, bias))
+    Some(Kernel3 { dims, weight, bias })
 }
 
 /// `[n_out][n_in]` weights of 1-D linear interpolation with half-pixel centres, edges clamped
@@ -499,6 +500,17 @@ pub fn linear_weights(n_out: usize, n_in: usize) -> Vec<f32> {
 
 fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     (0..cols).flat_map(|c| (0..rows).map(move |r| m[r * cols + c])).collect()
+}
+
+/// Index of the node that outputs `name`.
+fn producer(g: &pb::GraphProto, name: &str) -> Option<usize> {
+    g.node.iter().position(|nd| nd.output.iter().any(|o| o == name))
+}
+
+/// Whether exactly one node reads `name` and it is not a graph output (so a rewrite may drop it).
+fn single_use(g: &pb::GraphProto, name: &str) -> bool {
+    let uses = g.node.iter().flat_map(|nd| &nd.input).filter(|i| *i == name).count();
+    uses == 1 && !g.output.iter().any(|o| o.name == name)
 }
 
 fn attr<'a>(n: &'a pb::NodeProto, name: &str) -> Option<&'a pb::AttributeProto> {
