@@ -43,7 +43,7 @@ TRAIN_HELP = {
     "init_weights": "start from this weights file (e.g. SF3D fine-tuning from MP3D)",
     "baseline": "camera baseline in metres for the depth metrics",
     "sync_bn": "SyncBatchNorm across DistributedDataParallel ranks",
-    "augment": "colour jitter, horizontal flips and circular rolls",
+    "augment": "colour jitter (shared, and up to 10 % per camera), sensor noise, horizontal flips and circular rolls",
     "progress": "tqdm progress bars",
 }
 

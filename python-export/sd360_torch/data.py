@@ -28,6 +28,11 @@ class Augment:
     Colour jitter is photometric; a horizontal flip and a circular roll act on longitude only,
     which is periodic and carries no disparity. A vertical flip would swap the camera roles and
     is never applied.
+
+    Two real cameras never expose alike and their sensors are noisy, while our renderer's two
+    views agree to the last bit: `camera_mismatch` adds a brightness and contrast factor of its
+    own to each camera (uniform in 1 ± it), and `noise_std` adds Gaussian noise to each image,
+    its sigma drawn uniformly in [0, noise_std] per image (0..1 intensity units).
     """
 
     brightness: float = 0.4
@@ -35,10 +40,12 @@ class Augment:
     saturation: float = 0.4
     hflip_prob: float = 0.5
     roll: bool = True
+    camera_mismatch: float = 0.1
+    noise_std: float = 0.02
 
     @classmethod
     def none(cls) -> "Augment":
-        return cls(0.0, 0.0, 0.0, 0.0, False)
+        return cls(0.0, 0.0, 0.0, 0.0, False, 0.0, 0.0)
 
 
 def list_samples(root: Path, split: str) -> list[str]:
@@ -119,10 +126,12 @@ class StereoPairs(Dataset):
         rng = np.random.default_rng([self.seed, self.epoch, index])
         a = self.augment
 
-        if a.brightness or a.contrast or a.saturation:
-            # The same factors for both cameras: they see the same scene through the same optics.
+        if a.brightness or a.contrast or a.saturation or a.camera_mismatch:
+            # Shared factors (the same scene through the same optics), times a small one per camera.
             f = [1.0 + rng.uniform(-m, m) for m in (a.brightness, a.contrast, a.saturation)]
-            top, bottom = _jitter(top, *f), _jitter(bottom, *f)
+            own = lambda: [f[0] * (1.0 + rng.uniform(-a.camera_mismatch, a.camera_mismatch)),
+                           f[1] * (1.0 + rng.uniform(-a.camera_mismatch, a.camera_mismatch)), f[2]]
+            top, bottom = _jitter(top, *own()), _jitter(bottom, *own())
         if a.hflip_prob and rng.random() < a.hflip_prob:
             top, bottom, disp = top.flip(-1), bottom.flip(-1), disp.flip(-1)
         if a.roll:
@@ -133,6 +142,10 @@ class StereoPairs(Dataset):
             sl = slice(x0, x0 + self.crop_width)
             # The polar map depends on the row only, and crops keep every row, so it stays valid.
             top, bottom, disp, polar = top[..., sl], bottom[..., sl], disp[..., sl], polar[..., sl]
+        if a.noise_std:
+            noisy = lambda t: (t + torch.from_numpy(
+                rng.normal(0.0, rng.uniform(0.0, a.noise_std), t.shape).astype(np.float32))).clamp(0, 1)
+            top, bottom = noisy(top), noisy(bottom)
 
         return {
             "top": normalize_colour(top, self.mode).contiguous(),

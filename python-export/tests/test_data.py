@@ -31,7 +31,8 @@ def test_reads_the_paper_layout(fake_dataset):
 
 
 def test_flip_roll_and_crop_keep_images_disparity_and_polar_together(fake_dataset):
-    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0.5, roll=True)
+    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0.5, roll=True,
+                  camera_mismatch=0, noise_std=0)
     ds = StereoPairs(fake_dataset, "train", crop_width=48, augment=aug, seed=3)
     flips = 0
     for epoch in range(3):
@@ -64,12 +65,47 @@ def test_augmentation_is_deterministic_per_seed_epoch_index(fake_dataset):
 
 
 def test_colour_jitter_is_shared_by_both_images(fake_dataset):
-    aug = Augment(brightness=0.4, contrast=0.4, saturation=0.4, hflip_prob=0, roll=False)
+    aug = Augment(brightness=0.4, contrast=0.4, saturation=0.4, hflip_prob=0, roll=False,
+                  camera_mismatch=0, noise_std=0)
     plain = StereoPairs(fake_dataset, "train")[1]
     s = StereoPairs(fake_dataset, "train", augment=aug, seed=1)[1]
     assert not torch.allclose(s["top"], plain["top"])
     # The bottom image is the top one rolled up by 2 rows; jitter must keep that relation.
     assert torch.allclose(s["bottom"][:, :-2], s["top"][:, 2:], atol=1e-5)
+
+
+def _to_unit(x: torch.Tensor) -> torch.Tensor:
+    """Undoes the ImageNet normalisation of 'ours' mode: back to 0..1 intensities."""
+    mean = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
+    std = torch.tensor([0.229, 0.224, 0.225]).view(3, 1, 1)
+    return x * std + mean
+
+
+def test_camera_mismatch_exposes_each_camera_on_its_own_within_its_bound(fake_dataset):
+    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0, roll=False,
+                  camera_mismatch=0.1, noise_std=0)
+    ratios = []
+    for seed in range(8):
+        s = StereoPairs(fake_dataset, "train", augment=aug, seed=seed)[1]
+        top, bottom = _to_unit(s["top"])[:, 2:], _to_unit(s["bottom"])[:, :-2]
+        ratios.append(float(bottom.mean() / top.mean()))
+    # Brightness x contrast of two cameras, each within 1 +- 0.1: the means differ, but by less than
+    # (1.1 / 0.9)^2 (clamping at 0 and 1 can only narrow it).
+    assert max(abs(r - 1) for r in ratios) > 0.01, ratios
+    assert all(0.9**2 / 1.1**2 - 1e-3 <= r <= 1.1**2 / 0.9**2 + 1e-3 for r in ratios), ratios
+
+
+def test_sensor_noise_differs_per_camera_and_stays_within_its_sigma(fake_dataset):
+    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0, roll=False,
+                  camera_mismatch=0, noise_std=0.02)
+    plain = StereoPairs(fake_dataset, "train")[1]
+    a = StereoPairs(fake_dataset, "train", augment=aug, seed=3)[1]
+    b = StereoPairs(fake_dataset, "train", augment=aug, seed=3)[1]
+    assert torch.equal(a["top"], b["top"])  # seeded: the same sample twice is the same noise
+    d_top = _to_unit(a["top"]) - _to_unit(plain["top"])
+    d_bottom = _to_unit(a["bottom"]) - _to_unit(plain["bottom"])
+    assert 0 < float(d_top.std()) <= 0.025 and 0 < float(d_bottom.std()) <= 0.025
+    assert not torch.allclose(d_bottom[:, :-2], d_top[:, 2:], atol=1e-3)  # independent per camera
 
 
 def test_resizes_to_the_model_height(fake_dataset):

@@ -81,5 +81,11 @@ fn bench_profiles_tract_and_times_the_plain_graph_next_to_the_rewritten_one() {
         // The tensor peak holds at least the largest output.
         let live = p["tensor_peak"]["live_mib"].as_f64().unwrap();
         assert!(live > 0.0 && live >= p["largest_outputs"][0]["output_mib"].as_f64().unwrap(), "{p}");
+        // The counted heap: the plan's tables before the run; during it, at least its largest
+        // output on top of them, and no more than the process ever had resident.
+        let setup = w["heap_setup_mib"].as_f64().unwrap();
+        let peak = p["heap_peaks"][0]["heap_mib"].as_f64().unwrap();
+        assert!(setup > 0.0 && peak >= setup + p["largest_outputs"][0]["output_mib"].as_f64().unwrap(), "{w}");
+        assert!(w["heap_peak_network_mib"].as_f64().unwrap() <= w["peak_network_mib"].as_f64().unwrap(), "{w}");
     }
 }

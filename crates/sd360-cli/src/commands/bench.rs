@@ -66,6 +66,8 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let (top, bottom) = synthetic_pair(info.trained_height, info.trained_width);
     let input = preprocess::prepare(&top, &bottom, &info, Padding::Wrap);
     let rss_setup = vm_hwm_mib();
+    let heap_setup = crate::heap::now() as f64 / MIB;
+    crate::heap::take_peak();
 
     let mut disparity = Vec::new();
     for i in 0..a.warmup {
@@ -81,6 +83,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
         eprintln!("network {}/{}: {:.2} s", i + 1, a.runs, network[i]);
     }
     let peak_network = vm_hwm_mib();
+    let heap_peak_network = crate::heap::take_peak() as f64 / MIB;
     let describe = backend.describe();
     let mut estimator = Estimator::new(info.clone(), backend, Padding::Wrap);
     let mut estimate = Vec::with_capacity(a.runs);
@@ -91,6 +94,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
         eprintln!("estimate {}/{}: {:.2} s", i + 1, a.runs, estimate[i]);
     }
     let peak = vm_hwm_mib();
+    drop(estimator); // so that the profile's heap holds one plan, as the timed runs did
     let (mean, std) = mean_std(&disparity);
     if a.profile {
         extra["tract_profile"] = tract_profile(a, &input)?;
@@ -108,6 +112,8 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
         "estimate": summary(&estimate),
         "rss_setup_mib": rss_setup,
         "peak_network_mib": peak_network,
+        "heap_setup_mib": heap_setup,
+        "heap_peak_network_mib": heap_peak_network,
         "peak_mib": peak,
         "disparity": {"mean_deg": mean, "std_deg": std, "finite": disparity.iter().all(|v| v.is_finite())},
     });
@@ -129,7 +135,7 @@ fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
 /// every node: seconds per operator kind, and the slowest nodes.
 fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Result<Value> {
     let tract = backend::tract::TractBackend::with_options(&Model::from_path(&a.model)?, &tract_options(a))?;
-    let mut nodes = tract.profile(input)?;
+    let mut nodes = tract.profile_with_heap(input, Some(&crate::heap::take_peak))?;
     let total: f64 = nodes.iter().map(|n| n.seconds).sum();
     let mut by_op: Vec<(String, f64, usize)> = Vec::new();
     for n in &nodes {
@@ -146,6 +152,10 @@ fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Resul
     // Where the tensors alive at once weigh most (what bounds the peak memory), with the
     // largest single outputs: the order in which to attack the memory.
     let peak = nodes.iter().max_by_key(|n| n.live_bytes).map(|n| json!({"op": n.op, "name": n.name, "live_mib": mib(n.live_bytes)}));
+    // Where the counted heap stood highest: the nodes to look at first for the memory bar.
+    let mut by_heap: Vec<&backend::tract::NodeTime> = nodes.iter().filter(|n| n.heap_peak_bytes.is_some()).collect();
+    by_heap.sort_by_key(|n| std::cmp::Reverse(n.heap_peak_bytes));
+    let heap_peaks: Vec<Value> = by_heap.iter().take(8).map(|n| json!({"op": n.op, "name": n.name, "heap_mib": mib(n.heap_peak_bytes.unwrap_or(0))})).collect();
     let mut largest: Vec<&backend::tract::NodeTime> = nodes.iter().collect();
     largest.sort_by_key(|n| std::cmp::Reverse(n.output_bytes));
     let largest: Vec<Value> = largest.iter().take(8).map(|n| json!({"op": n.op, "name": n.name, "output_mib": mib(n.output_bytes)})).collect();
@@ -153,6 +163,7 @@ fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Resul
     Ok(json!({
         "total_s": total,
         "tensor_peak": peak,
+        "heap_peaks": heap_peaks,
         "largest_outputs": largest,
         "by_op": by_op.iter().map(|(op, s, n)| json!({"op": op, "seconds": s, "nodes": n})).collect::<Vec<_>>(),
         "slowest": nodes.iter().take(12).map(|n| json!({"op": n.op, "name": n.name, "seconds": n.seconds})).collect::<Vec<_>>(),
@@ -185,6 +196,15 @@ fn print_profiles(report: &Value) {
         );
         for e in p["largest_outputs"].as_array().into_iter().flatten().take(4) {
             println!("    {:<24} {:>8.1} MiB  {}", e["op"].as_str().unwrap_or(""), e["output_mib"].as_f64().unwrap_or(0.0), e["name"].as_str().unwrap_or(""));
+        }
+        let heap = &p["heap_peaks"][0];
+        if let Some(m) = heap["heap_mib"].as_f64() {
+            println!(
+                "  heap (counted): {:.0} MiB held by the plan before the run, at most {m:.0} MiB, while {} ran ({})",
+                w["heap_setup_mib"].as_f64().unwrap_or(f64::NAN),
+                heap["name"].as_str().unwrap_or("?"),
+                heap["op"].as_str().unwrap_or("?")
+            );
         }
     }
 }

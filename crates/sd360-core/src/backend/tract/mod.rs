@@ -40,6 +40,9 @@ pub struct NodeTime {
     /// space inside an operator is not counted, and a reshape that reuses its input's buffer is
     /// counted twice: a bound on where the memory goes, not a measurement.
     pub live_bytes: u64,
+    /// The most heap bytes allocated at once while the node ran, scratch included, where the
+    /// caller measures its heap (see [`TractBackend::profile_with_heap`]).
+    pub heap_peak_bytes: Option<u64>,
 }
 
 /// How the CPU backend is set up.
@@ -141,6 +144,12 @@ impl TractBackend {
 
     /// Runs once, timing every node of the optimised plan: where the time goes (bench --profile).
     pub fn profile(&self, input: &NetworkInput) -> Result<Vec<NodeTime>> {
+        self.profile_with_heap(input, None)
+    }
+
+    /// [`Self::profile`], and where the caller counts its allocations, the heap's peak during
+    /// each node: `take_peak` returns the most bytes allocated at once since its previous call.
+    pub fn profile_with_heap(&self, input: &NetworkInput, take_peak: Option<&dyn Fn() -> u64>) -> Result<Vec<NodeTime>> {
         let inputs = self.inputs(input)?;
         let mut state = TypedSimpleState::new(&self.plan)
             .map_err(|e| Error::Invalid(format!("tract state: {e:#}")))?;
@@ -156,18 +165,29 @@ impl TractBackend {
         for o in model.output_outlets().map_err(|e| Error::Invalid(format!("tract outputs: {e:#}")))? {
             last_use[o.node] = usize::MAX - 1; // kept to the end
         }
+        // An exotic output (a lazy im2col's view of its padded input) holds its inputs alive.
+        for &id in order.iter().rev() {
+            let node = model.node(id);
+            if node.outputs.iter().any(|o| o.fact.exotic_fact.is_some()) {
+                for i in &node.inputs {
+                    last_use[i.node] = last_use[i.node].max(last_use[id]);
+                }
+            }
+        }
         let mut times = Vec::new();
         let mut alive: Vec<(usize, u64)> = Vec::new(); // (node id, bytes) of outputs not yet freed
         let mut step = 0;
         state
             .run_plan_with_eval(inputs, |ctx, op_state, node, values| {
+                take_peak.map(|f| f());
                 let start = std::time::Instant::now();
                 let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, values);
                 let seconds = start.elapsed().as_secs_f64();
+                let heap_peak_bytes = take_peak.map(|f| f());
                 let output_bytes = out.as_ref().map_or(0, |o| o.iter().map(|t| t.volume() as u64 * t.datum_type().size_of() as u64).sum());
                 alive.push((node.id, output_bytes));
                 let live_bytes = alive.iter().map(|a| a.1).sum();
-                times.push(NodeTime { op: node.op().name().to_string(), name: node.name.clone(), seconds, output_bytes, live_bytes });
+                times.push(NodeTime { op: node.op().name().to_string(), name: node.name.clone(), seconds, output_bytes, live_bytes, heap_peak_bytes });
                 alive.retain(|&(id, _)| last_use[id] > step && last_use[id] != usize::MAX);
                 step += 1;
                 out

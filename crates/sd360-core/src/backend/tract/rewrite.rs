@@ -13,7 +13,8 @@
 //!   product and a scatter-add (`DeconvSum`) that took a quarter of a CPU run. A stride-2,
 //!   3x3x3, pad-1 transposed convolution is eight ordinary convolutions, one per parity of the
 //!   output coordinates (1 tap on even, 2 taps on odd positions per axis; 27 taps in all, no
-//!   multiplications by inserted zeros), whose outputs interleave into the result.
+//!   multiplications by inserted zeros). All eight read one zero-padded copy of the input, and
+//!   their outputs interleave into the result by concatenation along unit axes (no transpose).
 //!
 //! - **The cost volume's top half** ([`top_half`]). Level i of the learnable cost volume is
 //!   `concat(top, S^i(bottom))`: its top-image half is the same at every level. The first 3-D
@@ -390,6 +391,22 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
     if let Some(b) = &bias {
         inits.push(f32_tensor(&name("bias"), &[cout], b.clone()));
     }
+    // The odd parities read x[m + 1], one past the end at m = L - 1. Each convolution padding its
+    // own input would make tract copy the input seven times, and its planner makes all seven
+    // copies before the first product (the run's memory peak at 512x1024). So the input is
+    // padded once, by concatenating zeros (a `Pad` tract would fold back into every
+    // convolution), and every parity reads that copy unpadded.
+    let mut padded = nd.input[0].clone();
+    let mut dims = vec![n, c, ld, lh, lw];
+    for axis in 2..5 {
+        let mut zeros = dims.clone();
+        zeros[axis] = 1;
+        dims[axis] += 1;
+        let level = ["d", "h", "w"][axis - 2];
+        inits.push(f32_tensor(&name(&format!("pad_{level}/zeros")), &zeros, vec![0.0; zeros.iter().product()]));
+        nodes.push(node("Concat", &[&padded, &name(&format!("pad_{level}/zeros"))], &[&name(&format!("pad_{level}"))], vec![attr_int("axis", axis as i64)]));
+        padded = name(&format!("pad_{level}"));
+    }
     let mut parts = Vec::new();
     for parity in 0..8 {
         let (pd, ph, pw) = (parity >> 2, (parity >> 1) & 1, parity & 1);
@@ -408,37 +425,61 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
         }
         let t = |s: &str| name(&format!("p{parity}/{s}"));
         inits.push(f32_tensor(&t("weight"), &[cout, cin, td.len(), th.len(), tw.len()], k));
-        let mut inputs = vec![nd.input[0].clone(), t("weight")];
+        let mut inputs = vec![padded.clone(), t("weight")];
         if bias.is_some() {
             inputs.push(name("bias"));
         }
         let refs: Vec<&str> = inputs.iter().map(String::as_str).collect();
-        let pads = [0, 0, 0, pd as i64, ph as i64, pw as i64];
         let kernel = [td.len() as i64, th.len() as i64, tw.len() as i64];
-        nodes.push(node("Conv", &refs, &[&t("out")], vec![attr_ints("kernel_shape", &kernel), attr_ints("pads", &pads)]));
-        inits.push(i64_tensor(&t("shape"), &[6], &[n as i64, cout as i64, ld as i64, lh as i64, lw as i64, 1]));
-        nodes.push(node("Reshape", &[&t("out"), &t("shape")], &[&t("col")], vec![]));
-        parts.push(t("col"));
+        nodes.push(node("Conv", &refs, &[&t("conv")], vec![attr_ints("kernel_shape", &kernel)]));
+        if parity == 7 {
+            parts.push(t("conv"));
+            continue;
+        }
+        // A single tap on an even axis also reaches the padding: L + 1 outputs there, one too many.
+        let even: Vec<i64> = (0..3).filter(|&a| (parity >> (2 - a)) & 1 == 0).map(|a| a as i64 + 2).collect();
+        let ends: Vec<i64> = even.iter().map(|&a| [ld, lh, lw][a as usize - 2] as i64).collect();
+        inits.push(i64_tensor(&t("starts"), &[even.len()], &vec![0; even.len()]));
+        inits.push(i64_tensor(&t("ends"), &[even.len()], &ends));
+        inits.push(i64_tensor(&t("axes"), &[even.len()], &even));
+        nodes.push(node("Slice", &[&t("conv"), &t("starts"), &t("ends"), &t("axes")], &[&t("out")], vec![]));
+        parts.push(t("out"));
     }
-    let refs: Vec<&str> = parts.iter().map(String::as_str).collect();
-    nodes.push(node("Concat", &refs, &[&name("parities")], vec![attr_int("axis", 5)]));
-    let dims = [n, cout, ld, lh, lw, 2, 2, 2].map(|v| v as i64);
-    inits.push(i64_tensor(&name("split_shape"), &[8], &dims));
-    nodes.push(node("Reshape", &[&name("parities"), &name("split_shape")], &[&name("split")], vec![]));
-    nodes.push(node("Transpose", &[&name("split")], &[&name("interleaved")], vec![attr_ints("perm", &[0, 1, 2, 5, 3, 6, 4, 7])]));
-    let full = [n, cout, 2 * ld, 2 * lh, 2 * lw].map(|v| v as i64);
-    inits.push(i64_tensor(&name("full_shape"), &[5], &full));
+    // Interleave W, then H, then D: at each level the even and odd halves gain a unit axis just
+    // after the one they interleave on, are concatenated along it and merged into it, a reshape
+    // that moves no data. Three copies in all, and no transpose (8-D transposes took 3-9 % of a
+    // 512x1024 run).
+    dims = vec![n, cout, ld, lh, lw];
+    for axis in [4, 3, 2] {
+        let mut unit = dims.clone();
+        unit.insert(axis + 1, 1);
+        dims[axis] *= 2;
+        let level = ["d", "h", "w"][axis - 2];
+        inits.push(i64_tensor(&name(&format!("{level}/unit")), &[6], &unit.iter().map(|&v| v as i64).collect::<Vec<_>>()));
+        inits.push(i64_tensor(&name(&format!("{level}/merged")), &[5], &dims.iter().map(|&v| v as i64).collect::<Vec<_>>()));
+        let mut merged = Vec::new();
+        for (pair, halves) in parts.chunks(2).enumerate() {
+            let u = |s: &str| name(&format!("{level}{pair}/{s}"));
+            for (half, part) in halves.iter().enumerate() {
+                nodes.push(node("Reshape", &[part.as_str(), &name(&format!("{level}/unit"))], &[&u(&format!("unit{half}"))], vec![]));
+            }
+            nodes.push(node("Concat", &[&u("unit0"), &u("unit1")], &[&u("pair")], vec![attr_int("axis", axis as i64 + 1)]));
+            nodes.push(node("Reshape", &[&u("pair"), &name(&format!("{level}/merged"))], &[&u("out")], vec![]));
+            merged.push(u("out"));
+        }
+        parts = merged;
+    }
+    let [full] = <[String; 1]>::try_from(parts).ok()?;
     let out = nd.output[0].as_str();
     if out_pad == [1, 1, 1] {
-        nodes.push(node("Reshape", &[&name("interleaved"), &name("full_shape")], &[out], vec![]));
+        nodes.push(node("Identity", &[&full], &[out], vec![]));
     } else {
         // output_padding 0 on an axis: the result has 2L - 1 positions there, the last odd one cut.
-        nodes.push(node("Reshape", &[&name("interleaved"), &name("full_shape")], &[&name("full")], vec![]));
         let ends: Vec<i64> = [ld, lh, lw].iter().zip(&out_pad).map(|(&l, &o)| (2 * l) as i64 - 1 + o).collect();
         inits.push(i64_tensor(&name("starts"), &[3], &[0, 0, 0]));
         inits.push(i64_tensor(&name("ends"), &[3], &ends));
         inits.push(i64_tensor(&name("axes"), &[3], &[2, 3, 4]));
-        nodes.push(node("Slice", &[&name("full"), &name("starts"), &name("ends"), &name("axes")], &[out], vec![]));
+        nodes.push(node("Slice", &[&full, &name("starts"), &name("ends"), &name("axes")], &[out], vec![]));
     }
     Some((nodes, inits))
 }
