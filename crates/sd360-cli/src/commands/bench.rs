@@ -200,7 +200,7 @@ fn print_profiles(report: &Value) {
         let heap = &p["heap_peaks"][0];
         if let Some(m) = heap["heap_mib"].as_f64() {
             println!(
-                "  heap (counted): {:.0} MiB held by the plan before the run, at most {m:.0} MiB, while {} ran ({})",
+                "  heap (counted): {:.0} MiB held before the run (the plan, the input), at most {m:.0} MiB, while {} ran ({})",
                 w["heap_setup_mib"].as_f64().unwrap_or(f64::NAN),
                 heap["name"].as_str().unwrap_or("?"),
                 heap["op"].as_str().unwrap_or("?")

@@ -179,7 +179,9 @@ impl TractBackend {
         let mut step = 0;
         state
             .run_plan_with_eval(inputs, |ctx, op_state, node, values| {
-                take_peak.map(|f| f());
+                if let Some(restart) = take_peak {
+                    restart(); // the node's window starts here
+                }
                 let start = std::time::Instant::now();
                 let out = tract_onnx::tract_core::plan::eval(ctx, op_state, node, values);
                 let seconds = start.elapsed().as_secs_f64();

@@ -35,6 +35,9 @@ use tract_onnx::pb::tensor_proto::DataType;
 /// Elements of one band of the upsampled volume (rows x W x bins): 8 Mi floats, 32 MiB.
 const BAND_ELEMENTS: usize = 8 << 20;
 
+/// Names of the spatial axes 2, 3, 4 of a 5-D volume, for the nodes a rewrite makes per axis.
+const SPATIAL: [&str; 3] = ["d", "h", "w"];
+
 /// Applies every rewrite; returns a line per rewrite that fired.
 pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
@@ -402,7 +405,7 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
         let mut zeros = dims.clone();
         zeros[axis] = 1;
         dims[axis] += 1;
-        let level = ["d", "h", "w"][axis - 2];
+        let level = SPATIAL[axis - 2];
         inits.push(f32_tensor(&name(&format!("pad_{level}/zeros")), &zeros, vec![0.0; zeros.iter().product()]));
         nodes.push(node("Concat", &[&padded, &name(&format!("pad_{level}/zeros"))], &[&name(&format!("pad_{level}"))], vec![attr_int("axis", axis as i64)]));
         padded = name(&format!("pad_{level}"));
@@ -454,7 +457,7 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
         let mut unit = dims.clone();
         unit.insert(axis + 1, 1);
         dims[axis] *= 2;
-        let level = ["d", "h", "w"][axis - 2];
+        let level = SPATIAL[axis - 2];
         inits.push(i64_tensor(&name(&format!("{level}/unit")), &[6], &unit.iter().map(|&v| v as i64).collect::<Vec<_>>()));
         inits.push(i64_tensor(&name(&format!("{level}/merged")), &[5], &dims.iter().map(|&v| v as i64).collect::<Vec<_>>()));
         let mut merged = Vec::new();
