@@ -41,7 +41,15 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
     assert!(notes.iter().any(|n| n.starts_with("regression")), "{notes:?}");
     assert!(notes.iter().any(|n| n.starts_with("deconvolution: 6 ")), "{notes:?}");
     assert!(notes.iter().any(|n| n.starts_with("cost volume: ")), "{notes:?}");
-    assert!(name.contains("3 exact graph rewrites"), "{name}");
+    // our convolution kernel replaces tract's where the CPU has AVX-512 (the machines CI runs on)
+    #[cfg(target_arch = "x86_64")]
+    let vector_kernel = std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    let vector_kernel = false;
+    let direct = notes.iter().find(|n| n.starts_with("direct convolution: "));
+    assert_eq!(direct.is_some(), vector_kernel, "{notes:?}");
+    let expected = if vector_kernel { "4 exact graph rewrites" } else { "3 exact graph rewrites" };
+    assert!(name.contains(expected), "{name}");
     // Exact rewrites: only the order of the sums changes (the cost-volume split sums kernel taps
     // before multiplying: cost 2.7e-6, disparity 99.9 % 1.4e-4 deg; a wrong tap set gives 0.36
     // and 23 deg).

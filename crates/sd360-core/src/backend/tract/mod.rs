@@ -1,6 +1,8 @@
 //! The CPU backend: tract runs the exported ONNX graph, its matrix products spread over threads,
 //! after exact rewrites that make it cheaper ([`rewrite`]).
 
+mod direct_conv;
+mod direct_conv_kernel;
 pub mod rewrite;
 
 use super::{Backend, NetworkOutput};
@@ -75,7 +77,8 @@ impl TractBackend {
             options.threads
         };
         let (h, w) = (model.info.input_height, model.info.input_width);
-        let onnx = tract_onnx::onnx();
+        let mut onnx = tract_onnx::onnx();
+        direct_conv::register(&mut onnx);
         let mut proto = onnx
             .proto_model_for_read(&mut &model.bytes[..])
             .map_err(|e| fail("cannot read the ONNX graph", e))?;

@@ -25,6 +25,9 @@
 //!   volume is never built: half the FLOPs of the network's costliest layer and two volumes of
 //!   memory fewer.
 //!
+//! - **Direct convolutions** ([`super::direct_conv`]): stride-1 convolutions, fused with the
+//!   BatchNormalization and ReLU after them, on our own kernel, which reads the unpadded input.
+//!
 //! A rewrite that does not find its pattern leaves the graph as it is; the parity tests compare
 //! the rewritten graph with the plain one (`TractOptions::rewrite`).
 
@@ -48,9 +51,21 @@ pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
     if let Some(note) = top_half(graph) {
         applied.push(note);
     }
-    let n = deconvolutions(graph);
+    if super::direct_conv::available() {
+        let n = super::direct_conv::direct_deconvs(graph);
+        if n > 0 {
+            applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each, written in place by sd360's kernel"));
+        }
+    } else {
+        let n = deconvolutions(graph);
+        if n > 0 {
+            applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each"));
+        }
+    }
+    // last: the convolutions the rewrites above made are candidates too
+    let n = super::direct_conv::direct_convs(graph);
     if n > 0 {
-        applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each"));
+        applied.push(format!("direct convolution: {n} stride-1 convolutions (with their BatchNorm/ReLU) on sd360's AVX-512 kernel"));
     }
     Ok(applied)
 }
@@ -360,7 +375,17 @@ pub fn deconvolutions(g: &mut pb::GraphProto) -> usize {
     count
 }
 
-fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(Vec<pb::NodeProto>, Vec<pb::TensorProto>)> {
+/// A stride-2, 3x3x3, pad-1 transposed convolution with initializer weights
+/// (`[c_in][c_out][3][3][3]`), its bias (zeros when it has none) and output padding (0 or 1).
+pub(super) struct Deconv3 {
+    pub c_in: usize,
+    pub c_out: usize,
+    pub weight: Vec<f32>,
+    pub bias: Vec<f32>,
+    pub output_padding: [usize; 3],
+}
+
+pub(super) fn deconv_3x3x3_stride_2(g: &pb::GraphProto, nd: &pb::NodeProto) -> Option<Deconv3> {
     if nd.op_type != "ConvTranspose" || nd.input.len() < 2 || nd.output.len() != 1 {
         return None;
     }
@@ -380,7 +405,20 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
     if out_pad.len() != 3 || out_pad.iter().any(|&v| v != 0 && v != 1) {
         return None;
     }
-    let Kernel3 { dims: [cin, cout], weight: w, bias } = kernel_3x3x3(g, nd, 1)?;
+    let Kernel3 { dims: [c_in, c_out], weight, bias } = kernel_3x3x3(g, nd, 1)?;
+    Some(Deconv3 {
+        c_in,
+        c_out,
+        weight,
+        bias: bias.unwrap_or_else(|| vec![0.0; c_out]),
+        output_padding: [0, 1, 2].map(|a| out_pad[a] as usize),
+    })
+}
+
+fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(Vec<pb::NodeProto>, Vec<pb::TensorProto>)> {
+    let Deconv3 { c_in: cin, c_out: cout, weight: w, bias, output_padding } = deconv_3x3x3_stride_2(g, nd)?;
+    let bias = bias.iter().any(|&b| b != 0.0).then_some(bias);
+    let out_pad = output_padding.map(|v| v as i64);
     let shape = static_shape(g, &nd.input[0])?;
     let [n, c, ld, lh, lw] = <[usize; 5]>::try_from(shape).ok()?;
     if c != cin {
@@ -552,12 +590,12 @@ fn producer(g: &pb::GraphProto, name: &str) -> Option<usize> {
 }
 
 /// Whether exactly one node reads `name` and it is not a graph output (so a rewrite may drop it).
-fn single_use(g: &pb::GraphProto, name: &str) -> bool {
+pub(super) fn single_use(g: &pb::GraphProto, name: &str) -> bool {
     let uses = g.node.iter().flat_map(|nd| &nd.input).filter(|i| *i == name).count();
     uses == 1 && !g.output.iter().any(|o| o.name == name)
 }
 
-fn attr<'a>(n: &'a pb::NodeProto, name: &str) -> Option<&'a pb::AttributeProto> {
+pub(super) fn attr<'a>(n: &'a pb::NodeProto, name: &str) -> Option<&'a pb::AttributeProto> {
     n.attribute.iter().find(|a| a.name == name)
 }
 
@@ -569,7 +607,7 @@ fn initializer_dims(g: &pb::GraphProto, name: &str) -> Option<Vec<i64>> {
     initializer(g, name).map(|t| t.dims.clone())
 }
 
-fn initializer_f32(g: &pb::GraphProto, name: &str) -> Option<(Vec<i64>, Vec<f32>)> {
+pub(super) fn initializer_f32(g: &pb::GraphProto, name: &str) -> Option<(Vec<i64>, Vec<f32>)> {
     let t = initializer(g, name)?;
     if t.data_type != DataType::Float as i32 {
         return None;
@@ -629,7 +667,7 @@ fn tensor(name: &str, dims: &[usize], data_type: DataType, raw_data: Vec<u8>) ->
     }
 }
 
-fn node(op: &str, inputs: &[&str], outputs: &[&str], attribute: Vec<pb::AttributeProto>) -> pb::NodeProto {
+pub(super) fn node(op: &str, inputs: &[&str], outputs: &[&str], attribute: Vec<pb::AttributeProto>) -> pb::NodeProto {
     pb::NodeProto {
         name: format!("{}:{op}", outputs[0]),
         op_type: op.into(),
@@ -640,12 +678,16 @@ fn node(op: &str, inputs: &[&str], outputs: &[&str], attribute: Vec<pb::Attribut
     }
 }
 
-fn attr_int(name: &str, i: i64) -> pb::AttributeProto {
+pub(super) fn attr_int(name: &str, i: i64) -> pb::AttributeProto {
     pb::AttributeProto { name: name.into(), r#type: AttributeType::Int as i32, i, ..Default::default() }
 }
 
-fn attr_ints(name: &str, ints: &[i64]) -> pb::AttributeProto {
+pub(super) fn attr_ints(name: &str, ints: &[i64]) -> pb::AttributeProto {
     pb::AttributeProto { name: name.into(), r#type: AttributeType::Ints as i32, ints: ints.to_vec(), ..Default::default() }
+}
+
+pub(super) fn attr_float(name: &str, floats: &[f32]) -> pb::AttributeProto {
+    pb::AttributeProto { name: name.into(), r#type: AttributeType::Floats as i32, floats: floats.to_vec(), ..Default::default() }
 }
 
 #[cfg(test)]

@@ -1,0 +1,414 @@
+//! Stride-1 convolutions on our own kernel ([`super::direct_conv_kernel`]) instead of tract's.
+//!
+//! - **The rewrite** ([`direct_convs`]): every ONNX `Conv` that is 2-D or 3-D, stride 1, one
+//!   group, with initializer weights and a multiple of 8 output channels becomes one
+//!   `Sd360DirectConv` node, together with the `BatchNormalization` (initializer statistics) and
+//!   `Relu` that follow it when nothing else reads their inputs. The weights and the folded
+//!   per-channel scale and shift travel as the node's attributes. It runs only where the vector
+//!   kernel does (AVX-512); elsewhere tract's convolution is faster than the portable loops.
+//! - **The op** ([`register`]): tract-onnx builds the node into [`DirectConvOp`], a tract op
+//!   whose rows run on the plan's thread pool.
+
+use std::sync::Arc;
+
+use tract_onnx::model::ParsingContext;
+use tract_onnx::pb;
+use tract_onnx::tract_hir::internal::*;
+
+use super::direct_conv_kernel::{accelerated, DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_ROW_TAPS};
+use super::rewrite::{attr, attr_float, attr_int, attr_ints, initializer_f32, node, single_use, Deconv3};
+
+/// The ONNX op type of the fused node (not a standard op: only our loader knows it).
+pub const OP_TYPE: &str = "Sd360DirectConv";
+
+/// The ONNX op type of a fused stride-2 transposed convolution.
+pub const DECONV_OP_TYPE: &str = "Sd360DirectDeconv";
+
+/// Teaches tract-onnx to build [`OP_TYPE`] and [`DECONV_OP_TYPE`] nodes.
+pub fn register(onnx: &mut tract_onnx::model::Onnx) {
+    onnx.op_register.insert(OP_TYPE, build);
+    onnx.op_register.insert(DECONV_OP_TYPE, build_deconv);
+}
+
+/// Fuses every eligible convolution (with its BatchNormalization and ReLU); returns how many,
+/// 0 on CPUs without the vector kernel.
+pub fn direct_convs(g: &mut pb::GraphProto) -> usize {
+    replace_nodes(g, fuse)
+}
+
+/// Whether the rewrites here fire on this CPU.
+pub fn available() -> bool {
+    accelerated()
+}
+
+/// Replaces every node `fuse` accepts (and the nodes it absorbs); returns how many.
+fn replace_nodes(g: &mut pb::GraphProto, fuse: fn(&pb::GraphProto, usize) -> Option<Fused>) -> usize {
+    if !accelerated() {
+        return 0;
+    }
+    let mut fused = Vec::new();
+    for i in 0..g.node.len() {
+        if let Some(f) = fuse(g, i) {
+            fused.push(f);
+        }
+    }
+    let count = fused.len();
+    let removed: Vec<usize> = fused.iter().flat_map(|f| f.absorbed.clone()).collect();
+    let mut replacement: Vec<Option<pb::NodeProto>> = vec![None; g.node.len()];
+    for f in fused {
+        replacement[f.conv] = Some(f.node);
+    }
+    let nodes = std::mem::take(&mut g.node);
+    g.node = nodes
+        .into_iter()
+        .enumerate()
+        .filter(|(i, _)| !removed.contains(i))
+        .map(|(i, nd)| replacement[i].take().unwrap_or(nd))
+        .collect();
+    // the weights now live in the fused nodes' attributes
+    let used: std::collections::HashSet<&String> = g.node.iter().flat_map(|nd| &nd.input).collect();
+    let unused: Vec<String> = g.initializer.iter().filter(|t| !used.contains(&t.name)).map(|t| t.name.clone()).collect();
+    g.initializer.retain(|t| !unused.contains(&t.name));
+    count
+}
+
+/// A convolution node to replace (at its index, so the graph stays topologically sorted) and
+/// the nodes after it that the replacement absorbs.
+struct Fused {
+    conv: usize,
+    absorbed: Vec<usize>,
+    node: pb::NodeProto,
+}
+
+fn fuse(g: &pb::GraphProto, i: usize) -> Option<Fused> {
+    let nd = &g.node[i];
+    if nd.op_type != "Conv" || nd.input.len() < 2 || nd.output.len() != 1 {
+        return None;
+    }
+    let (wdims, weight) = initializer_f32(g, &nd.input[1])?;
+    let wdims: Vec<usize> = wdims.iter().map(|&d| usize::try_from(d).ok()).collect::<Option<_>>()?;
+    let spatial = wdims.len().checked_sub(2).filter(|s| (2..=3).contains(s))?;
+    let ints = |name: &str, default: i64, n: usize| -> Option<Vec<usize>> {
+        let v = attr(nd, name).map_or_else(|| vec![default; n], |a| a.ints.clone());
+        (v.len() == n).then_some(())?;
+        v.iter().map(|&x| usize::try_from(x).ok()).collect()
+    };
+    let group = attr(nd, "group").map_or(1, |a| a.i);
+    let auto_pad = attr(nd, "auto_pad").map_or(&b"NOTSET"[..], |a| &a.s[..]);
+    if group != 1 || auto_pad != b"NOTSET" || ints("strides", 1, spatial)?.iter().any(|&s| s != 1) {
+        return None;
+    }
+    let (c_out, c_in) = (wdims[0], wdims[1]);
+    // a 2-D convolution is a 3-D one of depth 1
+    let lift = |v: &[usize], one: usize| -> [usize; 3] { if spatial == 2 { [one, v[0], v[1]] } else { [v[0], v[1], v[2]] } };
+    let kernel = lift(&wdims[2..], 1);
+    let dilation = lift(&ints("dilations", 1, spatial)?, 1);
+    let pads = ints("pads", 0, 2 * spatial)?;
+    let (pad_begin, pad_end) = (lift(&pads[..spatial], 0), lift(&pads[spatial..], 0));
+    if kernel[0] * kernel[1] > MAX_PLANE_TAPS || kernel[2] > MAX_ROW_TAPS {
+        return None;
+    }
+    let bias = match nd.input.get(2).filter(|b| !b.is_empty()) {
+        Some(name) => initializer_f32(g, name).filter(|(d, _)| d == &[c_out as i64])?.1,
+        None => vec![0.0; c_out],
+    };
+
+    let tail = Epilogue::after(g, &nd.output[0], c_out);
+    let conv = DirectConv::new(&weight, c_out, c_in, kernel, pad_begin, pad_end, dilation, bias.clone(), tail.scale.clone(), tail.shift.clone(), tail.relu);
+    conv.ok()?; // the kernel's own checks, before the graph commits to it
+    let attrs = vec![
+        attr_ints("kernel_shape", &as_i64(&wdims)),
+        attr_ints("pads", &as_i64(&[pad_begin, pad_end].concat())),
+        attr_ints("dilations", &as_i64(&dilation)),
+        attr_float("weight", &weight),
+        attr_float("bias", &bias),
+    ];
+    Some(tail.into_fused(i, nd, OP_TYPE, attrs))
+}
+
+fn as_i64(v: &[usize]) -> Vec<i64> {
+    v.iter().map(|&x| x as i64).collect()
+}
+
+/// The BatchNormalization and ReLU after a convolution that its node absorbs.
+struct Epilogue {
+    absorbed: Vec<usize>,
+    out: String,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+    relu: bool,
+}
+
+impl Epilogue {
+    fn after(g: &pb::GraphProto, conv_out: &str, c_out: usize) -> Self {
+        let mut tail = Self { absorbed: Vec::new(), out: conv_out.to_owned(), scale: vec![1.0; c_out], shift: vec![0.0; c_out], relu: false };
+        if let Some((j, s, t)) = consumer(g, conv_out, "BatchNormalization").and_then(|j| batch_norm(g, j, c_out).map(|(s, t)| (j, s, t))) {
+            (tail.scale, tail.shift) = (s, t);
+            tail.absorbed.push(j);
+            tail.out = g.node[j].output[0].clone();
+        }
+        if let Some(j) = consumer(g, &tail.out, "Relu") {
+            tail.relu = true;
+            tail.absorbed.push(j);
+            tail.out = g.node[j].output[0].clone();
+        }
+        tail
+    }
+
+    /// The node of type `op` that replaces node `i` (`nd`) and the absorbed ones.
+    fn into_fused(self, i: usize, nd: &pb::NodeProto, op: &str, mut attrs: Vec<pb::AttributeProto>) -> Fused {
+        attrs.extend([attr_float("scale", &self.scale), attr_float("shift", &self.shift), attr_int("relu", self.relu as i64)]);
+        let mut fused = node(op, &[&nd.input[0]], &[&self.out], attrs);
+        fused.name = format!("{}+direct", nd.name);
+        Fused { conv: i, absorbed: self.absorbed, node: fused }
+    }
+}
+
+/// Fuses every stride-2, 3x3x3, pad-1 `ConvTranspose` (with its BatchNormalization and ReLU)
+/// into one [`DECONV_OP_TYPE`] node; returns how many, 0 on CPUs without the vector kernel.
+pub fn direct_deconvs(g: &mut pb::GraphProto) -> usize {
+    replace_nodes(g, fuse_deconv)
+}
+
+fn fuse_deconv(g: &pb::GraphProto, i: usize) -> Option<Fused> {
+    let nd = &g.node[i];
+    let Deconv3 { c_in, c_out, weight, bias, output_padding } = super::rewrite::deconv_3x3x3_stride_2(g, nd)?;
+    let tail = Epilogue::after(g, &nd.output[0], c_out);
+    DirectDeconv::new(&weight, c_in, c_out, output_padding, bias.clone(), tail.scale.clone(), tail.shift.clone(), tail.relu).ok()?;
+    let attrs = vec![
+        attr_ints("kernel_shape", &[c_in as i64, c_out as i64, 3, 3, 3]),
+        attr_ints("output_padding", &as_i64(&output_padding)),
+        attr_float("weight", &weight),
+        attr_float("bias", &bias),
+    ];
+    Some(tail.into_fused(i, nd, DECONV_OP_TYPE, attrs))
+}
+
+/// The node of type `op` that is the only reader of `name`, if so.
+fn consumer(g: &pb::GraphProto, name: &str, op: &str) -> Option<usize> {
+    if !single_use(g, name) {
+        return None;
+    }
+    g.node.iter().position(|nd| nd.op_type == op && nd.input.first().is_some_and(|i| i == name) && nd.output.len() == 1)
+}
+
+/// Inference-mode BatchNormalization `j` as a per-channel scale and shift:
+/// `(x - mean) / sqrt(var + eps) * gamma + beta = x * s + (beta - mean * s)`.
+fn batch_norm(g: &pb::GraphProto, j: usize, c: usize) -> Option<(Vec<f32>, Vec<f32>)> {
+    let nd = &g.node[j];
+    if nd.input.len() != 5 || attr(nd, "training_mode").is_some_and(|a| a.i != 0) {
+        return None;
+    }
+    let eps = attr(nd, "epsilon").map_or(1e-5, |a| a.f);
+    let p: Vec<Vec<f32>> = nd.input[1..]
+        .iter()
+        .map(|name| initializer_f32(g, name).filter(|(d, _)| d == &[c as i64]).map(|(_, v)| v))
+        .collect::<Option<_>>()?;
+    let (gamma, beta, mean, var) = (&p[0], &p[1], &p[2], &p[3]);
+    let scale: Vec<f32> = (0..c).map(|k| gamma[k] / (var[k] + eps).sqrt()).collect();
+    let shift = (0..c).map(|k| beta[k] - mean[k] * scale[k]).collect();
+    Some((scale, shift))
+}
+
+fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn InferenceOp>, Vec<String>)> {
+    let wdims: Vec<usize> = nd.get_attr_vec("kernel_shape")?;
+    let spatial = wdims.len().checked_sub(2).filter(|s| (2..=3).contains(s)).context("kernel_shape")?;
+    let pads: Vec<usize> = nd.get_attr_vec("pads")?;
+    let dilation: Vec<usize> = nd.get_attr_vec("dilations")?;
+    ensure!(pads.len() == 6 && dilation.len() == 3, "{OP_TYPE}: pads and dilations are 3-D");
+    let kernel = if spatial == 2 { [1, wdims[2], wdims[3]] } else { [wdims[2], wdims[3], wdims[4]] };
+    let [bias, scale, shift] = epilogue_attrs(nd)?;
+    let conv = DirectConv::new(
+        nd.get_attr_slice::<f32>("weight")?,
+        wdims[0],
+        wdims[1],
+        kernel,
+        [pads[0], pads[1], pads[2]],
+        [pads[3], pads[4], pads[5]],
+        [dilation[0], dilation[1], dilation[2]],
+        bias,
+        scale,
+        shift,
+        nd.get_attr::<i64>("relu")? != 0,
+    )
+    .map_err(|m| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
+    Ok((expand(DirectConvOp { kernel: Arc::new(Kernel::Conv(conv)), spatial }), vec![]))
+}
+
+fn build_deconv(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn InferenceOp>, Vec<String>)> {
+    let wdims: Vec<usize> = nd.get_attr_vec("kernel_shape")?;
+    let output_padding: Vec<usize> = nd.get_attr_vec("output_padding")?;
+    ensure!(wdims.len() == 5 && output_padding.len() == 3, "{DECONV_OP_TYPE}: a 3-D kernel");
+    let [bias, scale, shift] = epilogue_attrs(nd)?;
+    let relu = nd.get_attr::<i64>("relu")? != 0;
+    let op = [output_padding[0], output_padding[1], output_padding[2]];
+    let deconv = DirectDeconv::new(nd.get_attr_slice::<f32>("weight")?, wdims[0], wdims[1], op, bias, scale, shift, relu)
+        .map_err(|m| format_err!("{DECONV_OP_TYPE} {}: {m}", nd.name))?;
+    Ok((expand(DirectConvOp { kernel: Arc::new(Kernel::Deconv(deconv)), spatial: 3 }), vec![]))
+}
+
+fn epilogue_attrs(nd: &pb::NodeProto) -> TractResult<[Vec<f32>; 3]> {
+    let floats = |name: &str| -> TractResult<Vec<f32>> { Ok(nd.get_attr_slice::<f32>(name)?.to_vec()) };
+    Ok([floats("bias")?, floats("scale")?, floats("shift")?])
+}
+
+/// What a fused node computes.
+#[derive(Debug, Clone, PartialEq)]
+enum Kernel {
+    Conv(DirectConv),
+    Deconv(DirectDeconv),
+}
+
+impl Kernel {
+    fn channels(&self) -> (usize, usize) {
+        match self {
+            Kernel::Conv(c) => (c.c_in, c.c_out),
+            Kernel::Deconv(d) => (d.c_in, d.c_out),
+        }
+    }
+
+    fn output_dims(&self, input: [usize; 3]) -> Option<[usize; 3]> {
+        match self {
+            Kernel::Conv(c) => c.output_dims(input),
+            Kernel::Deconv(d) => d.output_dims(input),
+        }
+    }
+
+    fn macs(&self, input: [usize; 3]) -> usize {
+        match self {
+            Kernel::Conv(c) => c.macs(input),
+            Kernel::Deconv(d) => d.macs(input),
+        }
+    }
+
+    fn run(&self, x: &[f32], input: [usize; 3], y: &mut [f32], pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
+        match self {
+            Kernel::Conv(c) => c.run(x, input, y, pool),
+            Kernel::Deconv(d) => d.run(x, input, y, pool),
+        }
+    }
+
+    fn op_type(&self) -> &'static str {
+        match self {
+            Kernel::Conv(_) => OP_TYPE,
+            Kernel::Deconv(_) => DECONV_OP_TYPE,
+        }
+    }
+}
+
+/// A fused (transposed) convolution as a tract op; `spatial` is 2 (NCHW) or 3 (NCDHW).
+#[derive(Debug, Clone)]
+pub struct DirectConvOp {
+    kernel: Arc<Kernel>,
+    spatial: usize,
+}
+
+// tract compares ops to merge duplicates: the same kernel, or equal weights
+impl PartialEq for DirectConvOp {
+    fn eq(&self, other: &Self) -> bool {
+        self.spatial == other.spatial && (Arc::ptr_eq(&self.kernel, &other.kernel) || self.kernel == other.kernel)
+    }
+}
+impl Eq for DirectConvOp {}
+
+impl DirectConvOp {
+    /// (depth, height, width) of an input shape.
+    fn volume(&self, shape: &[usize]) -> [usize; 3] {
+        if self.spatial == 2 { [1, shape[2], shape[3]] } else { [shape[2], shape[3], shape[4]] }
+    }
+
+    fn output_shape(&self, shape: &[usize]) -> TractResult<Vec<usize>> {
+        let (c_in, c_out) = self.kernel.channels();
+        let op = self.kernel.op_type();
+        ensure!(shape.len() == 2 + self.spatial && shape[1] == c_in, "{op}: input shape {shape:?}");
+        let out = self.kernel.output_dims(self.volume(shape)).with_context(|| format!("{op}: input {shape:?} smaller than the kernel"))?;
+        let spatial = if self.spatial == 2 { &out[1..] } else { &out[..] };
+        Ok([&[shape[0], c_out][..], spatial].concat())
+    }
+}
+
+impl Expansion for DirectConvOp {
+    fn name(&self) -> StaticName {
+        self.kernel.op_type().into()
+    }
+
+    fn rules<'r, 'p: 'r, 's: 'r>(&'s self, s: &mut Solver<'r>, inputs: &'p [TensorProxy], outputs: &'p [TensorProxy]) -> InferenceResult {
+        check_input_arity(inputs, 1)?;
+        check_output_arity(outputs, 1)?;
+        s.equals(&inputs[0].datum_type, f32::datum_type())?;
+        s.equals(&outputs[0].datum_type, f32::datum_type())?;
+        s.equals(&inputs[0].rank, (2 + self.spatial) as i64)?;
+        s.equals(&outputs[0].rank, (2 + self.spatial) as i64)?;
+        s.given(&inputs[0].shape, move |s, shape| {
+            if let Some(dims) = shape.iter().map(|d| d.to_usize().ok()).collect::<Option<Vec<_>>>() {
+                let out = self.output_shape(&dims)?;
+                s.equals(&outputs[0].shape, ShapeFactoid::from(out.iter().map(|&d| d.to_dim()).collect::<TVec<_>>()))?;
+            }
+            Ok(())
+        })
+    }
+
+    fn wire(&self, prefix: &str, model: &mut TypedModel, inputs: &[OutletId]) -> TractResult<TVec<OutletId>> {
+        model.wire_node(prefix, self.clone(), inputs)
+    }
+}
+
+impl Op for DirectConvOp {
+    fn name(&self) -> StaticName {
+        self.kernel.op_type().into()
+    }
+
+    fn info(&self) -> TractResult<Vec<String>> {
+        Ok(vec![match &*self.kernel {
+            Kernel::Conv(c) => format!("{}->{} kernel {:?} dilation {:?} relu {}", c.c_in, c.c_out, c.kernel, c.dilation, c.relu),
+            Kernel::Deconv(d) => format!("{}->{} transposed, stride 2, output padding {:?}", d.c_in, d.c_out, d.output_padding),
+        }])
+    }
+
+    op_as_typed_op!();
+}
+
+impl EvalOp for DirectConvOp {
+    op_out_of_plan!();
+
+    fn eval(&self, _ctx: &EvalContext, inputs: TVec<TValue>) -> TractResult<TVec<TValue>> {
+        let x = args_1!(inputs);
+        let shape = x.shape().to_vec();
+        let out_shape = self.output_shape(&shape)?;
+        let (input, output) = (self.volume(&shape), self.volume(&out_shape));
+        let (c_in, c_out) = self.kernel.channels();
+        let (in_len, out_len) = (c_in * input.iter().product::<usize>(), c_out * output.iter().product::<usize>());
+        // SAFETY: the kernels write every element (each output row of each channel; each parity
+        // of a transposed convolution).
+        let mut y = unsafe { Tensor::uninitialized::<f32>(&out_shape)? };
+        {
+            let xs = x.try_as_plain_ram()?;
+            let xs = xs.as_slice::<f32>()?;
+            let mut yv = y.try_as_plain_ram_mut()?;
+            let ys = yv.as_slice_mut::<f32>()?;
+            let executor = tract_linalg::multithread::current_tract_executor();
+            let pool = match &executor {
+                tract_linalg::multithread::Executor::MultiThread(pool) => Some(&**pool),
+                _ => None,
+            };
+            for (xn, yn) in xs.chunks_exact(in_len).zip(ys.chunks_exact_mut(out_len)) {
+                self.kernel.run(xn, input, yn, pool).map_err(|m| format_err!("{}: {m}", self.kernel.op_type()))?;
+            }
+        }
+        Ok(tvec!(y.into_tvalue()))
+    }
+}
+
+impl TypedOp for DirectConvOp {
+    fn output_facts(&self, inputs: &[&TypedFact]) -> TractResult<TVec<TypedFact>> {
+        let shape = inputs[0].shape.as_concrete().with_context(|| format!("{}: needs a static input shape", self.kernel.op_type()))?;
+        Ok(tvec!(f32::fact(self.output_shape(shape)?)))
+    }
+
+    fn cost(&self, inputs: &[&TypedFact]) -> TractResult<TVec<(Cost, TDim)>> {
+        let shape = inputs[0].shape.as_concrete().context("static shape")?;
+        Ok(tvec!((Cost::FMA(f32::datum_type()), (shape[0] * self.kernel.macs(self.volume(shape))).to_dim())))
+    }
+
+    as_op!();
+}

@@ -1,0 +1,633 @@
+//! The inner loops of [`super::direct_conv`]: a stride-1 convolution (2-D or 3-D, any kernel,
+//! pads and dilation) computed straight from the unpadded input, one output row at a time.
+//!
+//! Why not tract's own convolution: tract copies every input into a zero-padded tensor (a fifth
+//! of a CPU run at 256x512, single-threaded, and the largest tensors alive), then gathers it
+//! through per-position offset tables (243 MB of them for the 3-D network at 512x1024), and its
+//! matrix product scales to 1.5x on two threads. Here a tap that falls outside the volume is a
+//! masked-off lane or a skipped row, nothing is copied, and rows are independent tasks.
+//!
+//! Tile: one output row (d, h), 48 columns (three AVX-512 vectors) by 8 output channels, 24
+//! accumulators. Per input value and tap: 3 (masked) loads, 8 broadcast weights, 24 FMAs.
+
+/// Output channels computed together (a last, partial block computes zeros it does not store).
+pub const CO_BLOCK: usize = 8;
+/// Most (depth, height) taps a kernel may have (one row list per output row lives on the stack).
+pub const MAX_PLANE_TAPS: usize = 64;
+/// Widest kernel along the row (one set of lane masks per column tap).
+pub const MAX_ROW_TAPS: usize = 16;
+/// Output columns per tile: three vectors of 16.
+const TILE: usize = 48;
+
+/// A convolution with its weights repacked for the kernel, and the per-channel epilogue
+/// `relu?((acc + bias) * scale + shift)` (bias from the convolution, scale and shift from a
+/// BatchNormalization folded into it; 0, 1 and 0 when there is none).
+#[derive(Debug, Clone, PartialEq)]
+pub struct DirectConv {
+    pub c_in: usize,
+    pub c_out: usize,
+    /// Kernel extent along (depth, height, width); a 2-D convolution has depth 1.
+    pub kernel: [usize; 3],
+    pub pad_begin: [usize; 3],
+    pub pad_end: [usize; 3],
+    pub dilation: [usize; 3],
+    pub relu: bool,
+    /// `[ceil(c_out / 8)][c_in][kd][kh][kw][8]`: the 8 weights one input value meets are
+    /// adjacent (zeros past `c_out`).
+    packed: Vec<f32>,
+    bias: Vec<f32>,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+}
+
+/// Where the convolution's output lands in the destination tensor `[c_out][dims]`: output
+/// (d, h, w) goes to `offset + step * (d, h, w)`, and is dropped past `dims`. Dense is offset 0,
+/// step 1; a transposed convolution's parity part has step 2 and offset 0 or 1.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Place {
+    pub dims: [usize; 3],
+    pub offset: [usize; 3],
+    pub step: [usize; 3],
+}
+
+impl Place {
+    pub fn dense(dims: [usize; 3]) -> Self {
+        Self { dims, offset: [0; 3], step: [1; 3] }
+    }
+}
+
+/// Input and output extents (depth, height, width) of one image, and the output's placement.
+#[derive(Debug, Clone, Copy)]
+struct Dims {
+    input: [usize; 3],
+    output: [usize; 3],
+    place: Place,
+}
+
+/// Whether this CPU runs the vector kernel (elsewhere the portable loops work, slowly).
+pub fn accelerated() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+impl DirectConv {
+    /// `weight` is `[c_out][c_in][kd][kh][kw]` (ONNX order); `bias`, `scale`, `shift` have
+    /// `c_out` values each.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        weight: &[f32],
+        c_out: usize,
+        c_in: usize,
+        kernel: [usize; 3],
+        pad_begin: [usize; 3],
+        pad_end: [usize; 3],
+        dilation: [usize; 3],
+        bias: Vec<f32>,
+        scale: Vec<f32>,
+        shift: Vec<f32>,
+        relu: bool,
+    ) -> Result<Self, String> {
+        let taps: usize = kernel.iter().product();
+        if c_out == 0 || c_in == 0 {
+            return Err(format!("{c_in} input and {c_out} output channels"));
+        }
+        if kernel.contains(&0) || dilation.contains(&0) {
+            return Err(format!("kernel {kernel:?}, dilation {dilation:?}"));
+        }
+        if kernel[0] * kernel[1] > MAX_PLANE_TAPS || kernel[2] > MAX_ROW_TAPS {
+            return Err(format!("kernel {kernel:?} is larger than the kernel handles"));
+        }
+        if weight.len() != c_out * c_in * taps {
+            return Err(format!("{} weights for a {c_out}x{c_in}x{kernel:?} kernel", weight.len()));
+        }
+        if [&bias, &scale, &shift].iter().any(|v| v.len() != c_out) {
+            return Err(format!("bias/scale/shift need {c_out} values"));
+        }
+        let mut packed = vec![0.0; c_out.div_ceil(CO_BLOCK) * CO_BLOCK * c_in * taps];
+        for co in 0..c_out {
+            for ci in 0..c_in {
+                for t in 0..taps {
+                    let (block, lane) = (co / CO_BLOCK, co % CO_BLOCK);
+                    packed[((block * c_in + ci) * taps + t) * CO_BLOCK + lane] = weight[(co * c_in + ci) * taps + t];
+                }
+            }
+        }
+        Ok(Self { c_in, c_out, kernel, pad_begin, pad_end, dilation, relu, packed, bias, scale, shift })
+    }
+
+    /// Output extents for an input of `input` (depth, height, width); `None` when the kernel does
+    /// not fit.
+    pub fn output_dims(&self, input: [usize; 3]) -> Option<[usize; 3]> {
+        let mut out = [0; 3];
+        for a in 0..3 {
+            let span = self.dilation[a] * (self.kernel[a] - 1);
+            out[a] = (input[a] + self.pad_begin[a] + self.pad_end[a]).checked_sub(span).filter(|&o| o > 0)?;
+        }
+        Some(out)
+    }
+
+    /// Multiply-adds of one image.
+    pub fn macs(&self, input: [usize; 3]) -> usize {
+        let out = self.output_dims(input).unwrap_or([0; 3]);
+        out.iter().product::<usize>() * self.c_out * self.c_in * self.kernel.iter().product::<usize>()
+    }
+
+    /// Convolves one image: `x` is `[c_in][input]`, `y` is `[c_out][output]`. Rows go to `pool`'s
+    /// threads when there is one.
+    pub fn run(&self, x: &[f32], input: [usize; 3], y: &mut [f32], pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
+        let output = self.output_dims(input).ok_or_else(|| format!("input {input:?} is smaller than kernel {:?}", self.kernel))?;
+        self.run_placed(x, input, y, Place::dense(output), pool)
+    }
+
+    /// [`Self::run`] into the cells of `y` (`[c_out][place.dims]`) that `place` names; the others
+    /// keep their values.
+    pub fn run_placed(&self, x: &[f32], input: [usize; 3], y: &mut [f32], place: Place, pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
+        self.run_with(x, input, y, place, pool, accelerated())
+    }
+
+    /// [`Self::run_placed`], on the vector kernel when `fast` (which the CPU must have).
+    fn run_with(&self, x: &[f32], input: [usize; 3], y: &mut [f32], place: Place, pool: Option<&rayon::ThreadPool>, fast: bool) -> Result<(), String> {
+        let output = self.output_dims(input).ok_or_else(|| format!("input {input:?} is smaller than kernel {:?}", self.kernel))?;
+        if x.len() != self.c_in * input.iter().product::<usize>() || y.len() != self.c_out * place.dims.iter().product::<usize>() {
+            return Err(format!("buffers of {} and {} values for {input:?} -> {:?}", x.len(), y.len(), place.dims));
+        }
+        if place.step.contains(&0) || place.step[2] > 2 {
+            return Err(format!("output steps {:?} (1 or 2 along rows)", place.step));
+        }
+        let dims = Dims { input, output, place };
+        let rows = output[0] * output[1];
+        let out = SharedOut(y.as_mut_ptr());
+        // SAFETY: each task writes the cells of its own output row only (all channels of one
+        // (d, h)), so no two tasks write the same element, and `y` outlives the scope.
+        let row = |r: usize| unsafe { self.row(x, dims, r / output[1], r % output[1], out.get(), fast) };
+        match pool {
+            Some(pool) if pool.current_num_threads() > 1 => {
+                use rayon::prelude::*;
+                pool.install(|| (0..rows).into_par_iter().for_each(row));
+            }
+            _ => (0..rows).for_each(row),
+        }
+        Ok(())
+    }
+
+    /// One output row (all channels) at depth `od`, height `oh`.
+    unsafe fn row(&self, x: &[f32], dims: Dims, od: usize, oh: usize, y: *mut f32, fast: bool) {
+        let Some(dest) = dims.dest_row(od, oh) else { return };
+        // (kernel plane tap kz * kh + ky, offset of its input row in a channel): taps that fall
+        // outside the volume in depth or height add zeros and are skipped
+        let mut taps = [(0usize, 0usize); MAX_PLANE_TAPS];
+        let mut n = 0;
+        let [id, ih, iw] = dims.input;
+        for kz in 0..self.kernel[0] {
+            let Some(iz) = (od + kz * self.dilation[0]).checked_sub(self.pad_begin[0]).filter(|&z| z < id) else { continue };
+            for ky in 0..self.kernel[1] {
+                let Some(iy) = (oh + ky * self.dilation[1]).checked_sub(self.pad_begin[1]).filter(|&v| v < ih) else { continue };
+                taps[n] = (kz * self.kernel[1] + ky, (iz * ih + iy) * iw);
+                n += 1;
+            }
+        }
+        let taps = &taps[..n];
+        #[cfg(target_arch = "x86_64")]
+        if fast {
+            return unsafe { self.row_avx512(x.as_ptr(), dims, taps, y.wrapping_add(dest)) };
+        }
+        let _ = fast;
+        unsafe { self.row_portable(x, dims, taps, y.wrapping_add(dest)) }
+    }
+
+    /// The same sums in plain loops, for CPUs without AVX-512 (and the tests' second opinion).
+    /// `y` points at the destination row's first cell in channel 0.
+    unsafe fn row_portable(&self, x: &[f32], dims: Dims, taps: &[(usize, usize)], y: *mut f32) {
+        let [id, ih, iw] = dims.input;
+        let own = dims.output[2];
+        let kw = self.kernel[2];
+        let ktaps: usize = self.kernel.iter().product();
+        let mut acc = vec![0.0f32; own];
+        for co in 0..self.c_out {
+            acc.fill(0.0);
+            let (block, lane) = (co / CO_BLOCK, co % CO_BLOCK);
+            for ci in 0..self.c_in {
+                let xc = &x[ci * id * ih * iw..][..id * ih * iw];
+                for &(t, roff) in taps {
+                    let xr = &xc[roff..roff + iw];
+                    for kx in 0..kw {
+                        let wv = self.packed[((block * self.c_in + ci) * ktaps + t * kw + kx) * CO_BLOCK + lane];
+                        let shift = (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
+                        for (ow, a) in acc.iter_mut().enumerate() {
+                            let ix = ow as isize + shift;
+                            if (0..iw as isize).contains(&ix) {
+                                *a += xr[ix as usize] * wv;
+                            }
+                        }
+                    }
+                }
+            }
+            let channel = co * dims.channel_out();
+            for (ow, a) in acc.iter().enumerate().take(dims.columns()) {
+                unsafe { *y.add(channel + ow * dims.place.step[2]) = self.epilogue(co, *a) };
+            }
+        }
+    }
+
+    fn epilogue(&self, co: usize, acc: f32) -> f32 {
+        let v = (acc + self.bias[co]) * self.scale[co] + self.shift[co];
+        if self.relu { v.max(0.0) } else { v }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn row_avx512(&self, x: *const f32, dims: Dims, taps: &[(usize, usize)], y: *mut f32) {
+        use std::arch::x86_64::*;
+        let [id, ih, iw] = dims.input;
+        // columns computed (the kernel's output) and stored (those that land inside the destination)
+        let (own, stored) = (dims.output[2], dims.columns());
+        let kw = self.kernel[2];
+        let ktaps: usize = self.kernel.iter().product();
+        let chan_in = id * ih * iw;
+        let chan_out = dims.channel_out();
+        let step = dims.place.step[2];
+        let every_other = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        // lanes [lo, hi) of a 16-lane vector whose first element sits at `start` (may be negative)
+        let lanes = |start: isize, limit: usize| -> __mmask16 {
+            let lo = (-start).clamp(0, 16);
+            let hi = (limit as isize - start).clamp(0, 16);
+            if hi <= lo { 0 } else { (((1u32 << hi) - 1) & !((1u32 << lo) - 1)) as __mmask16 }
+        };
+        let mut w0 = 0;
+        while w0 < own {
+            let compute = [0, 1, 2].map(|v| lanes((w0 + 16 * v) as isize, own));
+            let store = [0, 1, 2].map(|v| lanes((w0 + 16 * v) as isize, stored));
+            let mut start = [0isize; MAX_ROW_TAPS];
+            let mut load = [[0 as __mmask16; 3]; MAX_ROW_TAPS];
+            for kx in 0..kw {
+                start[kx] = w0 as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
+                for v in 0..3 {
+                    // valid input columns, and only where the output column exists
+                    load[kx][v] = lanes(start[kx] + 16 * v as isize, iw) & compute[v];
+                }
+            }
+            for block in 0..self.c_out.div_ceil(CO_BLOCK) {
+                let mut acc = [[_mm512_setzero_ps(); CO_BLOCK]; 3];
+                let wb = self.packed.as_ptr().add(block * self.c_in * ktaps * CO_BLOCK);
+                for ci in 0..self.c_in {
+                    let xc = x.add(ci * chan_in);
+                    let wc = wb.add(ci * ktaps * CO_BLOCK);
+                    for &(t, roff) in taps {
+                        let xr = xc.add(roff);
+                        for kx in 0..kw {
+                            // masked-off lanes are never read, so the address may lie outside
+                            let p = xr.wrapping_offset(start[kx]);
+                            let x0 = _mm512_maskz_loadu_ps(load[kx][0], p);
+                            let x1 = _mm512_maskz_loadu_ps(load[kx][1], p.wrapping_add(16));
+                            let x2 = _mm512_maskz_loadu_ps(load[kx][2], p.wrapping_add(32));
+                            let wp = wc.add((t * kw + kx) * CO_BLOCK);
+                            for c in 0..CO_BLOCK {
+                                let wv = _mm512_set1_ps(*wp.add(c));
+                                acc[0][c] = _mm512_fmadd_ps(x0, wv, acc[0][c]);
+                                acc[1][c] = _mm512_fmadd_ps(x1, wv, acc[1][c]);
+                                acc[2][c] = _mm512_fmadd_ps(x2, wv, acc[2][c]);
+                            }
+                        }
+                    }
+                }
+                // The epilogue reads the accumulators back from memory: indexing `acc` by a
+                // channel the loop may skip would keep all 24 in memory instead of registers,
+                // spilled around every column-tap loop (half the speed).
+                let mut tile = [0.0f32; 3 * CO_BLOCK * 16];
+                for v in 0..3 {
+                    for c in 0..CO_BLOCK {
+                        _mm512_storeu_ps(tile.as_mut_ptr().add((c * 3 + v) * 16), acc[v][c]);
+                    }
+                }
+                for c in 0..CO_BLOCK.min(self.c_out - block * CO_BLOCK) {
+                    let co = block * CO_BLOCK + c;
+                    let (b, s, t) = (_mm512_set1_ps(self.bias[co]), _mm512_set1_ps(self.scale[co]), _mm512_set1_ps(self.shift[co]));
+                    let out = y.wrapping_add(co * chan_out);
+                    for v in 0..3 {
+                        let sum = _mm512_loadu_ps(tile.as_ptr().add((c * 3 + v) * 16));
+                        let mut r = _mm512_fmadd_ps(_mm512_add_ps(sum, b), s, t);
+                        if self.relu {
+                            r = _mm512_max_ps(r, _mm512_setzero_ps());
+                        }
+                        let at = out.wrapping_add((w0 + 16 * v) * step);
+                        if step == 1 {
+                            _mm512_mask_storeu_ps(at, store[v], r);
+                        } else {
+                            _mm512_mask_i32scatter_ps::<4>(at.cast(), store[v], every_other, r);
+                        }
+                    }
+                }
+            }
+            w0 += TILE;
+        }
+    }
+}
+
+/// A stride-2, 3x3x3, pad-1 transposed convolution as eight convolutions, one per parity of the
+/// output coordinates (1 tap on an even, 2 on an odd position per axis: out[2m] = x[m]·w1,
+/// out[2m+1] = x[m]·w2 + x[m+1]·w0), each writing its cells of the result in place: no
+/// multiplications by inserted zeros, no padded copy, no interleaving pass.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DirectDeconv {
+    pub c_in: usize,
+    pub c_out: usize,
+    pub output_padding: [usize; 3],
+    /// By parity `4 pd + 2 ph + pw`.
+    parts: Vec<DirectConv>,
+}
+
+impl DirectDeconv {
+    /// `weight` is `[c_in][c_out][3][3][3]` (ONNX `ConvTranspose` order).
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        weight: &[f32],
+        c_in: usize,
+        c_out: usize,
+        output_padding: [usize; 3],
+        bias: Vec<f32>,
+        scale: Vec<f32>,
+        shift: Vec<f32>,
+        relu: bool,
+    ) -> Result<Self, String> {
+        if weight.len() != c_in * c_out * 27 || output_padding.iter().any(|&p| p > 1) {
+            return Err(format!("{} weights for {c_in}->{c_out}, output padding {output_padding:?}", weight.len()));
+        }
+        // the transposed kernel's taps that reach parity `odd`, in the order of x[m], x[m + 1]
+        let taps = |odd: usize| -> &'static [usize] { if odd == 1 { &[2, 0] } else { &[1] } };
+        let mut parts = Vec::with_capacity(8);
+        for parity in 0..8 {
+            let odd = [parity >> 2, (parity >> 1) & 1, parity & 1];
+            let [td, th, tw] = odd.map(taps);
+            let mut k = Vec::with_capacity(c_out * c_in * td.len() * th.len() * tw.len());
+            for co in 0..c_out {
+                for ci in 0..c_in {
+                    for &a in td {
+                        for &b in th {
+                            for &e in tw {
+                                k.push(weight[(((ci * c_out + co) * 3 + a) * 3 + b) * 3 + e]);
+                            }
+                        }
+                    }
+                }
+            }
+            let kernel = [td.len(), th.len(), tw.len()];
+            // x[m + 1] is past the end at the last m: a zero, as a pad at the end
+            parts.push(DirectConv::new(&k, c_out, c_in, kernel, [0; 3], odd, [1; 3], bias.clone(), scale.clone(), shift.clone(), relu)?);
+        }
+        Ok(Self { c_in, c_out, output_padding, parts })
+    }
+
+    /// 2L - 1 + output padding per axis.
+    pub fn output_dims(&self, input: [usize; 3]) -> Option<[usize; 3]> {
+        input.iter().all(|&l| l > 0).then(|| [0, 1, 2].map(|a| 2 * input[a] - 1 + self.output_padding[a]))
+    }
+
+    pub fn macs(&self, input: [usize; 3]) -> usize {
+        self.parts.iter().map(|p| p.macs(input)).sum()
+    }
+
+    /// `x` is `[c_in][input]`, `y` is `[c_out][output_dims(input)]`; every cell is written.
+    pub fn run(&self, x: &[f32], input: [usize; 3], y: &mut [f32], pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
+        let dims = self.output_dims(input).ok_or_else(|| format!("empty input {input:?}"))?;
+        for (parity, part) in self.parts.iter().enumerate() {
+            let offset = [parity >> 2, (parity >> 1) & 1, parity & 1];
+            part.run_placed(x, input, y, Place { dims, offset, step: [2; 3] }, pool)?;
+        }
+        Ok(())
+    }
+}
+
+impl Dims {
+    /// Offset in the destination of output row (od, oh)'s first cell (channel 0), `None` when
+    /// the row lands outside it.
+    fn dest_row(&self, od: usize, oh: usize) -> Option<usize> {
+        let p = &self.place;
+        let d = p.offset[0] + p.step[0] * od;
+        let h = p.offset[1] + p.step[1] * oh;
+        (d < p.dims[0] && h < p.dims[1]).then(|| (d * p.dims[1] + h) * p.dims[2] + p.offset[2])
+    }
+
+    /// Output columns that land inside the destination row.
+    fn columns(&self) -> usize {
+        let p = &self.place;
+        p.dims[2].saturating_sub(p.offset[2]).div_ceil(p.step[2]).min(self.output[2])
+    }
+
+    fn channel_out(&self) -> usize {
+        self.place.dims.iter().product()
+    }
+}
+
+/// The output pointer, shared by the row tasks (each writes its own rows).
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+// SAFETY: see `DirectConv::run`: tasks write disjoint elements.
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+impl SharedOut {
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A textbook convolution, index by index, as the reference.
+    fn naive(conv: &Naive, x: &[f32], input: [usize; 3]) -> Vec<f32> {
+        let [id, ih, iw] = input;
+        let out = conv.op.output_dims(input).unwrap();
+        let [kd, kh, kw] = conv.op.kernel;
+        let mut y = vec![0.0; conv.op.c_out * out.iter().product::<usize>()];
+        for co in 0..conv.op.c_out {
+            for z in 0..out[0] {
+                for r in 0..out[1] {
+                    for c in 0..out[2] {
+                        let mut s = 0.0f64;
+                        for ci in 0..conv.op.c_in {
+                            for a in 0..kd {
+                                for b in 0..kh {
+                                    for e in 0..kw {
+                                        let iz = (z + a * conv.op.dilation[0]) as isize - conv.op.pad_begin[0] as isize;
+                                        let iy = (r + b * conv.op.dilation[1]) as isize - conv.op.pad_begin[1] as isize;
+                                        let ix = (c + e * conv.op.dilation[2]) as isize - conv.op.pad_begin[2] as isize;
+                                        if iz < 0 || iy < 0 || ix < 0 || iz >= id as isize || iy >= ih as isize || ix >= iw as isize {
+                                            continue;
+                                        }
+                                        let xv = x[((ci * id + iz as usize) * ih + iy as usize) * iw + ix as usize];
+                                        let wv = conv.weight[(((co * conv.op.c_in + ci) * kd + a) * kh + b) * kw + e];
+                                        s += (xv * wv) as f64;
+                                    }
+                                }
+                            }
+                        }
+                        y[((co * out[0] + z) * out[1] + r) * out[2] + c] = conv.op.epilogue(co, s as f32);
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    struct Naive {
+        op: DirectConv,
+        weight: Vec<f32>,
+    }
+
+    /// Deterministic values in [-1, 1).
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    fn case(c_in: usize, c_out: usize, kernel: [usize; 3], pb: [usize; 3], pe: [usize; 3], dil: [usize; 3], relu: bool, seed: u64) -> Naive {
+        let taps: usize = kernel.iter().product();
+        let weight = values(c_out * c_in * taps, seed);
+        let bias = values(c_out, seed + 1);
+        let scale = values(c_out, seed + 2).iter().map(|v| v + 1.5).collect();
+        let shift = values(c_out, seed + 3);
+        let op = DirectConv::new(&weight, c_out, c_in, kernel, pb, pe, dil, bias, scale, shift, relu).unwrap();
+        Naive { op, weight }
+    }
+
+    /// Runs `conv` on a seeded input with rows over two threads, on the vector kernel or the
+    /// portable loops, into `place` (dense when `None`), and returns the largest error relative
+    /// to the output's scale; cells `place` does not name must keep their sentinel.
+    fn worst_error(conv: &Naive, input: [usize; 3], seed: u64, fast: bool, place: Option<Place>) -> f32 {
+        let x = values(conv.op.c_in * input.iter().product::<usize>(), seed);
+        let out = conv.op.output_dims(input).unwrap();
+        let dense = naive(conv, &x, input);
+        let place = place.unwrap_or(Place::dense(out));
+        let [pd, ph, pw] = place.dims;
+        let mut want = vec![-7.0f32; conv.op.c_out * pd * ph * pw];
+        for co in 0..conv.op.c_out {
+            for z in 0..out[0] {
+                for r in 0..out[1] {
+                    for c in 0..out[2] {
+                        let at = [0, 1, 2].map(|a| place.offset[a] + place.step[a] * [z, r, c][a]);
+                        if at[0] < pd && at[1] < ph && at[2] < pw {
+                            want[((co * pd + at[0]) * ph + at[1]) * pw + at[2]] = dense[((co * out[0] + z) * out[1] + r) * out[2] + c];
+                        }
+                    }
+                }
+            }
+        }
+        let mut got = vec![-7.0f32; want.len()];
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        conv.op.run_with(&x, input, &mut got, place, Some(&pool), fast).unwrap();
+        let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+        want.iter().zip(&got).map(|(w, g)| (w - g).abs() / scale).fold(0.0, |m: f32, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) })
+    }
+
+    fn kernels() -> &'static [bool] {
+        if accelerated() { &[true, false] } else { &[false] }
+    }
+
+    #[test]
+    fn matches_a_textbook_convolution() {
+        // (what it exercises, conv, input): widths below, at and across the 48-column tile and
+        // the 16-lane vectors, taps off every edge, dilation, uneven pads, ReLU on and off
+        let cases = [
+            ("3-D 3x3x3 pad 1", case(5, 8, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, 1), [4, 5, 50]),
+            ("3-D narrow rows", case(3, 16, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 2), [3, 4, 7]),
+            ("2-D dilation 2", case(4, 8, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 2], true, 3), [1, 9, 97]),
+            ("2-D 7x1, no pad", case(2, 8, [1, 7, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1], false, 4), [1, 12, 33]),
+            ("3-D 2x1x2 uneven pads", case(6, 8, [2, 1, 2], [0, 0, 1], [1, 0, 0], [1, 1, 1], false, 5), [5, 3, 48]),
+            ("2-D 1x1", case(16, 24, [1, 1, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1], true, 6), [1, 3, 17]),
+            ("3-D, 1 output channel", case(4, 1, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 8), [3, 4, 20]),
+            ("2-D, 12 output channels", case(3, 12, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], true, 9), [1, 6, 40]),
+        ];
+        for (what, conv, input) in &cases {
+            for &fast in kernels() {
+                let e = worst_error(conv, *input, 7, fast, None);
+                // float sums in a different order: a few ulps of the output's scale
+                assert!(e < 1e-5, "{what}: relative error {e} (vector kernel: {fast})");
+            }
+        }
+        eprintln!("direct convolution checked on: {}", if accelerated() { "AVX-512 and portable loops" } else { "portable loops (no AVX-512 here)" });
+    }
+
+    #[test]
+    fn places_its_output_on_every_other_cell() {
+        // a transposed convolution's parity part: step 2, offset 0 or 1, the last cells past the
+        // destination dropped (odd extents), the cells in between left alone
+        let conv = case(5, 9, [2, 1, 2], [0, 0, 0], [1, 0, 1], [1, 1, 1], true, 10);
+        let input = [3, 4, 21];
+        for (offset, dims) in [([1, 0, 1], [6, 7, 42]), ([0, 1, 0], [5, 8, 41]), ([0, 0, 0], [6, 8, 42])] {
+            let place = Place { dims, offset, step: [2, 2, 2] };
+            for &fast in kernels() {
+                let e = worst_error(&conv, input, 11, fast, Some(place));
+                assert!(e < 1e-5, "{place:?}: relative error {e} (vector kernel: {fast})");
+            }
+        }
+    }
+
+    /// out[o] = sum over i, k with o = 2 i - 1 + k of x[i] w[k] (stride 2, pad 1), per axis.
+    fn naive_deconv(x: &[f32], w: &[f32], c_in: usize, c_out: usize, input: [usize; 3], out: [usize; 3]) -> Vec<f32> {
+        let mut y = vec![0.0f64; c_out * out.iter().product::<usize>()];
+        let [ld, lh, lw] = input;
+        for ci in 0..c_in {
+            for co in 0..c_out {
+                for (z, r, c) in (0..ld).flat_map(|z| (0..lh).flat_map(move |r| (0..lw).map(move |c| (z, r, c)))) {
+                    let xv = x[((ci * ld + z) * lh + r) * lw + c] as f64;
+                    for (a, b, e) in (0..3).flat_map(|a| (0..3).flat_map(move |b| (0..3).map(move |e| (a, b, e)))) {
+                        let o = [2 * z + a, 2 * r + b, 2 * c + e];
+                        if o.iter().any(|&v| v == 0) || (0..3).any(|k| o[k] - 1 >= out[k]) {
+                            continue;
+                        }
+                        let wv = w[(((ci * c_out + co) * 3 + a) * 3 + b) * 3 + e] as f64;
+                        y[((co * out[0] + o[0] - 1) * out[1] + o[1] - 1) * out[2] + o[2] - 1] += xv * wv;
+                    }
+                }
+            }
+        }
+        y.into_iter().map(|v| v as f32).collect()
+    }
+
+    #[test]
+    fn transposed_convolution_matches_the_textbook_one() {
+        let (c_in, c_out) = (6, 8);
+        let w = values(c_in * c_out * 27, 20);
+        for (input, output_padding) in [([3, 4, 21], [1, 1, 1]), ([2, 5, 17], [0, 1, 0])] {
+            let x = values(c_in * input.iter().product::<usize>(), 21);
+            let deconv = DirectDeconv::new(&w, c_in, c_out, output_padding, vec![0.0; c_out], vec![1.0; c_out], vec![0.0; c_out], false).unwrap();
+            let out = deconv.output_dims(input).unwrap();
+            assert_eq!(out, [0, 1, 2].map(|a| 2 * input[a] - 1 + output_padding[a]));
+            let want = naive_deconv(&x, &w, c_in, c_out, input, out);
+            let mut got = vec![f32::NAN; want.len()];
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+            deconv.run(&x, input, &mut got, Some(&pool)).unwrap();
+            let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs() / scale).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
+            // NaN: a cell no parity wrote
+            assert!(worst < 1e-5, "{input:?} {output_padding:?}: relative error {worst} (vector kernel: {})", accelerated());
+        }
+    }
+
+    #[test]
+    fn refuses_shapes_the_kernel_does_not_handle() {
+        let w = vec![0.0; 12 * 27];
+        let ones = |n| vec![1.0; n];
+        let e = DirectConv::new(&w, 0, 1, [3, 3, 3], [1; 3], [1; 3], [1; 3], ones(0), ones(0), ones(0), false);
+        assert!(e.unwrap_err().contains("output channels"));
+        let e = DirectConv::new(&w[..8 * 27], 8, 2, [3, 3, 3], [1; 3], [1; 3], [1; 3], ones(8), ones(8), ones(8), false);
+        assert!(e.unwrap_err().contains("weights"));
+        let ok = DirectConv::new(&w[..8 * 27], 8, 1, [3, 3, 3], [1; 3], [1; 3], [1; 3], ones(8), ones(8), ones(8), false).unwrap();
+        assert_eq!(ok.output_dims([2, 5, 5]), Some([2, 5, 5]));
+        assert!(ok.run(&[0.0; 10], [2, 5, 5], &mut [0.0; 8 * 50], None).unwrap_err().contains("buffers"));
+    }
+}
