@@ -252,8 +252,11 @@ impl BackendArg {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BenchBackend {
-    /// tract on the CPU.
+    /// tract on the CPU (convolutions on sd360's AVX-512 kernel where the CPU has it).
     Cpu,
+    /// tract on the CPU with sd360's graph rewrites but tract's own convolutions (what the
+    /// kernel gains).
+    CpuTractConv,
     /// tract on the plain export, without sd360's graph rewrites (what they gain).
     CpuPlain,
     /// Our WGSL kernels through wgpu (software adapters too, when named).

@@ -46,7 +46,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let info = model.info.clone();
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuPlain => {
+        BenchBackend::Cpu | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
         BenchBackend::Gpu => {
@@ -126,9 +126,14 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
 
 const MIB: f64 = 1024.0 * 1024.0;
 
-/// `cpu` is tract with our graph rewrites, `cpu-plain` without them.
+/// `cpu` is tract with our graph rewrites and kernel, `cpu-tract-conv` with the rewrites on
+/// tract's convolutions, `cpu-plain` the export as it is.
 fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
-    backend::tract::TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain }
+    backend::tract::TractOptions {
+        threads: a.threads,
+        rewrite: a.backend != BenchBackend::CpuPlain,
+        own_kernel: a.backend == BenchBackend::Cpu,
+    }
 }
 
 /// One more run of a freshly planned tract backend (after the memory peaks were read), timing
@@ -212,6 +217,7 @@ fn print_profiles(report: &Value) {
 fn backend_name(b: BenchBackend) -> &'static str {
     match b {
         BenchBackend::Cpu => "cpu",
+        BenchBackend::CpuTractConv => "cpu-tract-conv",
         BenchBackend::CpuPlain => "cpu-plain",
         BenchBackend::Gpu => "gpu",
     }

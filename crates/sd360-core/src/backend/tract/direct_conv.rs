@@ -1,11 +1,16 @@
-//! Stride-1 convolutions on our own kernel ([`super::direct_conv_kernel`]) instead of tract's.
+//! Convolutions and stride-2 transposed convolutions on our own kernel
+//! ([`super::direct_conv_kernel`]) instead of tract's.
 //!
-//! - **The rewrite** ([`direct_convs`]): every ONNX `Conv` that is 2-D or 3-D, stride 1, one
-//!   group, with initializer weights and a multiple of 8 output channels becomes one
+//! - **The rewrite** ([`direct_convs`]): every ONNX `Conv` that is 2-D or 3-D, of one group,
+//!   stride 1 or 2 along rows, with initializer weights becomes one
 //!   `Sd360DirectConv` node, together with the `BatchNormalization` (initializer statistics) and
 //!   `Relu` that follow it when nothing else reads their inputs. The weights and the folded
-//!   per-channel scale and shift travel as the node's attributes. It runs only where the vector
-//!   kernel does (AVX-512); elsewhere tract's convolution is faster than the portable loops.
+//!   per-channel scale and shift travel as the node's attributes. The backend applies it only
+//!   where the vector kernel runs (AVX-512); elsewhere tract's convolution is faster than the
+//!   portable loops.
+//! - **Transposed convolutions** ([`direct_deconvs`]): a stride-2, 3x3x3, pad-1 `ConvTranspose`
+//!   (and its BatchNormalization/ReLU) becomes one `Sd360DirectDeconv` node: eight parity
+//!   convolutions writing their cells of the output in place.
 //! - **The op** ([`register`]): tract-onnx builds the node into [`DirectConvOp`], a tract op
 //!   whose rows run on the plan's thread pool.
 
@@ -30,8 +35,8 @@ pub fn register(onnx: &mut tract_onnx::model::Onnx) {
     onnx.op_register.insert(DECONV_OP_TYPE, build_deconv);
 }
 
-/// Fuses every eligible convolution (with its BatchNormalization and ReLU); returns how many,
-/// 0 on CPUs without the vector kernel.
+/// Fuses every eligible convolution (with its BatchNormalization and ReLU); returns how many.
+/// Only where [`available`]: elsewhere tract's convolution is faster than the portable loops.
 pub fn direct_convs(g: &mut pb::GraphProto) -> usize {
     replace_nodes(g, fuse)
 }
@@ -43,9 +48,6 @@ pub fn available() -> bool {
 
 /// Replaces every node `fuse` accepts (and the nodes it absorbs); returns how many.
 fn replace_nodes(g: &mut pb::GraphProto, fuse: fn(&pb::GraphProto, usize) -> Option<Fused>) -> usize {
-    if !accelerated() {
-        return 0;
-    }
     let mut fused = Vec::new();
     for i in 0..g.node.len() {
         if let Some(f) = fuse(g, i) {
@@ -95,7 +97,7 @@ fn fuse(g: &pb::GraphProto, i: usize) -> Option<Fused> {
     };
     let group = attr(nd, "group").map_or(1, |a| a.i);
     let auto_pad = attr(nd, "auto_pad").map_or(&b"NOTSET"[..], |a| &a.s[..]);
-    if group != 1 || auto_pad != b"NOTSET" || ints("strides", 1, spatial)?.iter().any(|&s| s != 1) {
+    if group != 1 || auto_pad != b"NOTSET" {
         return None;
     }
     let (c_out, c_in) = (wdims[0], wdims[1]);
@@ -103,6 +105,7 @@ fn fuse(g: &pb::GraphProto, i: usize) -> Option<Fused> {
     let lift = |v: &[usize], one: usize| -> [usize; 3] { if spatial == 2 { [one, v[0], v[1]] } else { [v[0], v[1], v[2]] } };
     let kernel = lift(&wdims[2..], 1);
     let dilation = lift(&ints("dilations", 1, spatial)?, 1);
+    let stride = lift(&ints("strides", 1, spatial)?, 1);
     let pads = ints("pads", 0, 2 * spatial)?;
     let (pad_begin, pad_end) = (lift(&pads[..spatial], 0), lift(&pads[spatial..], 0));
     if kernel[0] * kernel[1] > MAX_PLANE_TAPS || kernel[2] > MAX_ROW_TAPS {
@@ -115,11 +118,12 @@ fn fuse(g: &pb::GraphProto, i: usize) -> Option<Fused> {
 
     let tail = Epilogue::after(g, &nd.output[0], c_out);
     let conv = DirectConv::new(&weight, c_out, c_in, kernel, pad_begin, pad_end, dilation, bias.clone(), tail.scale.clone(), tail.shift.clone(), tail.relu);
-    conv.ok()?; // the kernel's own checks, before the graph commits to it
+    conv.and_then(|c| c.strided(stride)).ok()?; // the kernel's own checks, before the graph commits to it
     let attrs = vec![
         attr_ints("kernel_shape", &as_i64(&wdims)),
         attr_ints("pads", &as_i64(&[pad_begin, pad_end].concat())),
         attr_ints("dilations", &as_i64(&dilation)),
+        attr_ints("strides", &as_i64(&stride)),
         attr_float("weight", &weight),
         attr_float("bias", &bias),
     ];
@@ -165,7 +169,7 @@ impl Epilogue {
 }
 
 /// Fuses every stride-2, 3x3x3, pad-1 `ConvTranspose` (with its BatchNormalization and ReLU)
-/// into one [`DECONV_OP_TYPE`] node; returns how many, 0 on CPUs without the vector kernel.
+/// into one [`DECONV_OP_TYPE`] node; returns how many. Only where [`available`].
 pub fn direct_deconvs(g: &mut pb::GraphProto) -> usize {
     replace_nodes(g, fuse_deconv)
 }
@@ -215,7 +219,8 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
     let spatial = wdims.len().checked_sub(2).filter(|s| (2..=3).contains(s)).context("kernel_shape")?;
     let pads: Vec<usize> = nd.get_attr_vec("pads")?;
     let dilation: Vec<usize> = nd.get_attr_vec("dilations")?;
-    ensure!(pads.len() == 6 && dilation.len() == 3, "{OP_TYPE}: pads and dilations are 3-D");
+    let stride: Vec<usize> = nd.get_attr_vec("strides")?;
+    ensure!(pads.len() == 6 && dilation.len() == 3 && stride.len() == 3, "{OP_TYPE}: pads, dilations and strides are 3-D");
     let kernel = if spatial == 2 { [1, wdims[2], wdims[3]] } else { [wdims[2], wdims[3], wdims[4]] };
     let [bias, scale, shift] = epilogue_attrs(nd)?;
     let conv = DirectConv::new(
@@ -231,6 +236,7 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
         shift,
         nd.get_attr::<i64>("relu")? != 0,
     )
+    .and_then(|c| c.strided([stride[0], stride[1], stride[2]]))
     .map_err(|m| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
     Ok((expand(DirectConvOp { kernel: Arc::new(Kernel::Conv(conv)), spatial }), vec![]))
 }
@@ -360,7 +366,7 @@ impl Op for DirectConvOp {
 
     fn info(&self) -> TractResult<Vec<String>> {
         Ok(vec![match &*self.kernel {
-            Kernel::Conv(c) => format!("{}->{} kernel {:?} dilation {:?} relu {}", c.c_in, c.c_out, c.kernel, c.dilation, c.relu),
+            Kernel::Conv(c) => format!("{}->{} kernel {:?} stride {:?} dilation {:?} relu {}", c.c_in, c.c_out, c.kernel, c.stride, c.dilation, c.relu),
             Kernel::Deconv(d) => format!("{}->{} transposed, stride 2, output padding {:?}", d.c_in, d.c_out, d.output_padding),
         }])
     }

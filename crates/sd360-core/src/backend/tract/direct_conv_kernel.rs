@@ -1,5 +1,6 @@
-//! The inner loops of [`super::direct_conv`]: a stride-1 convolution (2-D or 3-D, any kernel,
-//! pads and dilation) computed straight from the unpadded input, one output row at a time.
+//! The inner loops of [`super::direct_conv`]: a convolution (2-D or 3-D, any kernel, pads,
+//! dilation and stride, the stride along rows 1 or 2) computed straight from the unpadded
+//! input, one output row at a time.
 //!
 //! Why not tract's own convolution: tract copies every input into a zero-padded tensor (a fifth
 //! of a CPU run at 256x512, single-threaded, and the largest tensors alive), then gathers it
@@ -31,6 +32,8 @@ pub struct DirectConv {
     pub pad_begin: [usize; 3],
     pub pad_end: [usize; 3],
     pub dilation: [usize; 3],
+    /// Any along depth and height; 1 or 2 along rows (2: each vector is the even lanes of two).
+    pub stride: [usize; 3],
     pub relu: bool,
     /// `[ceil(c_out / 8)][c_in][kd][kh][kw][8]`: the 8 weights one input value meets are
     /// adjacent (zeros past `c_out`).
@@ -118,7 +121,16 @@ impl DirectConv {
                 }
             }
         }
-        Ok(Self { c_in, c_out, kernel, pad_begin, pad_end, dilation, relu, packed, bias, scale, shift })
+        Ok(Self { c_in, c_out, kernel, pad_begin, pad_end, dilation, stride: [1; 3], relu, packed, bias, scale, shift })
+    }
+
+    /// The same convolution with strides `stride`.
+    pub fn strided(mut self, stride: [usize; 3]) -> Result<Self, String> {
+        if stride.contains(&0) || stride[2] > 2 {
+            return Err(format!("stride {stride:?} (1 or 2 along rows)"));
+        }
+        self.stride = stride;
+        Ok(self)
     }
 
     /// Output extents for an input of `input` (depth, height, width); `None` when the kernel does
@@ -126,8 +138,8 @@ impl DirectConv {
     pub fn output_dims(&self, input: [usize; 3]) -> Option<[usize; 3]> {
         let mut out = [0; 3];
         for a in 0..3 {
-            let span = self.dilation[a] * (self.kernel[a] - 1);
-            out[a] = (input[a] + self.pad_begin[a] + self.pad_end[a]).checked_sub(span).filter(|&o| o > 0)?;
+            let span = self.dilation[a] * (self.kernel[a] - 1) + 1;
+            out[a] = (input[a] + self.pad_begin[a] + self.pad_end[a]).checked_sub(span)? / self.stride[a] + 1;
         }
         Some(out)
     }
@@ -185,9 +197,9 @@ impl DirectConv {
         let mut n = 0;
         let [id, ih, iw] = dims.input;
         for kz in 0..self.kernel[0] {
-            let Some(iz) = (od + kz * self.dilation[0]).checked_sub(self.pad_begin[0]).filter(|&z| z < id) else { continue };
+            let Some(iz) = (od * self.stride[0] + kz * self.dilation[0]).checked_sub(self.pad_begin[0]).filter(|&z| z < id) else { continue };
             for ky in 0..self.kernel[1] {
-                let Some(iy) = (oh + ky * self.dilation[1]).checked_sub(self.pad_begin[1]).filter(|&v| v < ih) else { continue };
+                let Some(iy) = (oh * self.stride[1] + ky * self.dilation[1]).checked_sub(self.pad_begin[1]).filter(|&v| v < ih) else { continue };
                 taps[n] = (kz * self.kernel[1] + ky, (iz * ih + iy) * iw);
                 n += 1;
             }
@@ -195,7 +207,14 @@ impl DirectConv {
         let taps = &taps[..n];
         #[cfg(target_arch = "x86_64")]
         if fast {
-            return unsafe { self.row_avx512(x.as_ptr(), dims, taps, y.wrapping_add(dest)) };
+            let y = y.wrapping_add(dest);
+            return unsafe {
+                if self.stride[2] == 1 {
+                    self.row_avx512::<1>(x.as_ptr(), dims, taps, y)
+                } else {
+                    self.row_avx512::<2>(x.as_ptr(), dims, taps, y)
+                }
+            };
         }
         let _ = fast;
         unsafe { self.row_portable(x, dims, taps, y.wrapping_add(dest)) }
@@ -220,7 +239,7 @@ impl DirectConv {
                         let wv = self.packed[((block * self.c_in + ci) * ktaps + t * kw + kx) * CO_BLOCK + lane];
                         let shift = (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
                         for (ow, a) in acc.iter_mut().enumerate() {
-                            let ix = ow as isize + shift;
+                            let ix = (ow * self.stride[2]) as isize + shift;
                             if (0..iw as isize).contains(&ix) {
                                 *a += xr[ix as usize] * wv;
                             }
@@ -242,7 +261,7 @@ impl DirectConv {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
-    unsafe fn row_avx512(&self, x: *const f32, dims: Dims, taps: &[(usize, usize)], y: *mut f32) {
+    unsafe fn row_avx512<const STRIDE: usize>(&self, x: *const f32, dims: Dims, taps: &[(usize, usize)], y: *mut f32) {
         use std::arch::x86_64::*;
         let [id, ih, iw] = dims.input;
         // columns computed (the kernel's output) and stored (those that land inside the destination)
@@ -263,13 +282,17 @@ impl DirectConv {
         while w0 < own {
             let compute = [0, 1, 2].map(|v| lanes((w0 + 16 * v) as isize, own));
             let store = [0, 1, 2].map(|v| lanes((w0 + 16 * v) as isize, stored));
+            // input column of the tile's first output, per column tap, and the lanes of the
+            // (3 or 6) vectors of input that are inside the row
             let mut start = [0isize; MAX_ROW_TAPS];
-            let mut load = [[0 as __mmask16; 3]; MAX_ROW_TAPS];
+            let mut load = [[0 as __mmask16; 6]; MAX_ROW_TAPS];
             for kx in 0..kw {
-                start[kx] = w0 as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
-                for v in 0..3 {
-                    // valid input columns, and only where the output column exists
-                    load[kx][v] = lanes(start[kx] + 16 * v as isize, iw) & compute[v];
+                start[kx] = (w0 * STRIDE) as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
+                for u in 0..3 * STRIDE {
+                    load[kx][u] = lanes(start[kx] + 16 * u as isize, iw);
+                    if STRIDE == 1 {
+                        load[kx][u] &= compute[u]; // only where the output column exists
+                    }
                 }
             }
             for block in 0..self.c_out.div_ceil(CO_BLOCK) {
@@ -283,9 +306,19 @@ impl DirectConv {
                         for kx in 0..kw {
                             // masked-off lanes are never read, so the address may lie outside
                             let p = xr.wrapping_offset(start[kx]);
-                            let x0 = _mm512_maskz_loadu_ps(load[kx][0], p);
-                            let x1 = _mm512_maskz_loadu_ps(load[kx][1], p.wrapping_add(16));
-                            let x2 = _mm512_maskz_loadu_ps(load[kx][2], p.wrapping_add(32));
+                            let m = &load[kx];
+                            let (x0, x1, x2);
+                            if STRIDE == 1 {
+                                x0 = _mm512_maskz_loadu_ps(m[0], p);
+                                x1 = _mm512_maskz_loadu_ps(m[1], p.wrapping_add(16));
+                                x2 = _mm512_maskz_loadu_ps(m[2], p.wrapping_add(32));
+                            } else {
+                                // the even lanes of 32 consecutive values: 16 outputs 2 apart
+                                let pair = |lo: __m512, hi: __m512| _mm512_permutex2var_ps(lo, every_other, hi);
+                                x0 = pair(_mm512_maskz_loadu_ps(m[0], p), _mm512_maskz_loadu_ps(m[1], p.wrapping_add(16)));
+                                x1 = pair(_mm512_maskz_loadu_ps(m[2], p.wrapping_add(32)), _mm512_maskz_loadu_ps(m[3], p.wrapping_add(48)));
+                                x2 = pair(_mm512_maskz_loadu_ps(m[4], p.wrapping_add(64)), _mm512_maskz_loadu_ps(m[5], p.wrapping_add(80)));
+                            }
                             let wp = wc.add((t * kw + kx) * CO_BLOCK);
                             for c in 0..CO_BLOCK {
                                 let wv = _mm512_set1_ps(*wp.add(c));
@@ -455,9 +488,10 @@ mod tests {
                             for a in 0..kd {
                                 for b in 0..kh {
                                     for e in 0..kw {
-                                        let iz = (z + a * conv.op.dilation[0]) as isize - conv.op.pad_begin[0] as isize;
-                                        let iy = (r + b * conv.op.dilation[1]) as isize - conv.op.pad_begin[1] as isize;
-                                        let ix = (c + e * conv.op.dilation[2]) as isize - conv.op.pad_begin[2] as isize;
+                                        let st = conv.op.stride;
+                                        let iz = (z * st[0] + a * conv.op.dilation[0]) as isize - conv.op.pad_begin[0] as isize;
+                                        let iy = (r * st[1] + b * conv.op.dilation[1]) as isize - conv.op.pad_begin[1] as isize;
+                                        let ix = (c * st[2] + e * conv.op.dilation[2]) as isize - conv.op.pad_begin[2] as isize;
                                         if iz < 0 || iy < 0 || ix < 0 || iz >= id as isize || iy >= ih as isize || ix >= iw as isize {
                                             continue;
                                         }
@@ -533,6 +567,11 @@ mod tests {
         want.iter().zip(&got).map(|(w, g)| (w - g).abs() / scale).fold(0.0, |m: f32, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) })
     }
 
+    fn strided(mut conv: Naive, stride: [usize; 3]) -> Naive {
+        conv.op = conv.op.strided(stride).unwrap();
+        conv
+    }
+
     fn kernels() -> &'static [bool] {
         if accelerated() { &[true, false] } else { &[false] }
     }
@@ -550,6 +589,10 @@ mod tests {
             ("2-D 1x1", case(16, 24, [1, 1, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1], true, 6), [1, 3, 17]),
             ("3-D, 1 output channel", case(4, 1, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 8), [3, 4, 20]),
             ("2-D, 12 output channels", case(3, 12, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], true, 9), [1, 6, 40]),
+            ("3-D stride 2", strided(case(4, 16, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, 12), [2, 2, 2]), [5, 6, 99]),
+            ("2-D stride 2, odd sizes", strided(case(3, 8, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], false, 13), [1, 2, 2]), [1, 7, 37]),
+            ("2-D 1x1 stride 2", strided(case(5, 8, [1, 1, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1], false, 14), [1, 2, 2]), [1, 4, 10]),
+            ("3-D stride 3x1x1", strided(case(2, 8, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 15), [3, 1, 1]), [7, 3, 20]),
         ];
         for (what, conv, input) in &cases {
             for &fast in kernels() {

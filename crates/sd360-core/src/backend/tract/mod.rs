@@ -4,6 +4,7 @@
 mod direct_conv;
 mod direct_conv_kernel;
 pub mod rewrite;
+mod schedule;
 
 use super::{Backend, NetworkOutput};
 use crate::error::{Error, Result};
@@ -55,11 +56,14 @@ pub struct TractOptions {
     /// Apply the exact graph rewrites of [`rewrite`] (on by default; off for parity checks and
     /// for benchmarking the plain export).
     pub rewrite: bool,
+    /// Run convolutions on sd360's own kernel where the CPU has AVX-512 (on by default; off to
+    /// compare with tract's convolutions).
+    pub own_kernel: bool,
 }
 
 impl Default for TractOptions {
     fn default() -> Self {
-        Self { threads: 0, rewrite: true }
+        Self { threads: 0, rewrite: true, own_kernel: true }
     }
 }
 
@@ -79,11 +83,12 @@ impl TractBackend {
         let (h, w) = (model.info.input_height, model.info.input_width);
         let mut onnx = tract_onnx::onnx();
         direct_conv::register(&mut onnx);
+        schedule::register(&mut onnx);
         let mut proto = onnx
             .proto_model_for_read(&mut &model.bytes[..])
             .map_err(|e| fail("cannot read the ONNX graph", e))?;
         let rewrites = if options.rewrite {
-            rewrite::apply(&mut proto).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
+            rewrite::apply(&mut proto, options.own_kernel && direct_conv::available()).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
         } else {
             Vec::new()
         };

@@ -25,8 +25,11 @@
 //!   volume is never built: half the FLOPs of the network's costliest layer and two volumes of
 //!   memory fewer.
 //!
-//! - **Direct convolutions** ([`super::direct_conv`]): stride-1 convolutions, fused with the
+//! - **Direct convolutions** ([`super::direct_conv`]): convolutions, fused with the
 //!   BatchNormalization and ReLU after them, on our own kernel, which reads the unpadded input.
+//!
+//! - **Schedule** ([`super::schedule`]): each classifier runs as soon as its hourglass output
+//!   exists, not at the end, so that volume is freed before the next hourglasses run.
 //!
 //! A rewrite that does not find its pattern leaves the graph as it is; the parity tests compare
 //! the rewritten graph with the plain one (`TractOptions::rewrite`).
@@ -41,8 +44,9 @@ const BAND_ELEMENTS: usize = 8 << 20;
 /// Names of the spatial axes 2, 3, 4 of a 5-D volume, for the nodes a rewrite makes per axis.
 const SPATIAL: [&str; 3] = ["d", "h", "w"];
 
-/// Applies every rewrite; returns a line per rewrite that fired.
-pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
+/// Applies every rewrite; returns a line per rewrite that fired. `own_kernel`: fuse
+/// convolutions into sd360's kernel (the CPU must have it: [`super::direct_conv`]).
+pub fn apply(proto: &mut pb::ModelProto, own_kernel: bool) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
     let mut applied = Vec::new();
     if let Some(note) = regression(graph, BAND_ELEMENTS)? {
@@ -51,7 +55,7 @@ pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
     if let Some(note) = top_half(graph) {
         applied.push(note);
     }
-    if super::direct_conv::available() {
+    if own_kernel {
         let n = super::direct_conv::direct_deconvs(graph);
         if n > 0 {
             applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each, written in place by sd360's kernel"));
@@ -63,9 +67,13 @@ pub fn apply(proto: &mut pb::ModelProto) -> Result<Vec<String>, String> {
         }
     }
     // last: the convolutions the rewrites above made are candidates too
-    let n = super::direct_conv::direct_convs(graph);
+    let n = if own_kernel { super::direct_conv::direct_convs(graph) } else { 0 };
     if n > 0 {
-        applied.push(format!("direct convolution: {n} stride-1 convolutions (with their BatchNorm/ReLU) on sd360's AVX-512 kernel"));
+        applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's AVX-512 kernel"));
+    }
+    let n = super::schedule::side_branches_first(graph);
+    if n > 0 {
+        applied.push(format!("schedule: {n} classifier branches run before the hourglass after them (their input volume freed sooner)"));
     }
     Ok(applied)
 }
@@ -599,7 +607,7 @@ pub(super) fn attr<'a>(n: &'a pb::NodeProto, name: &str) -> Option<&'a pb::Attri
     n.attribute.iter().find(|a| a.name == name)
 }
 
-fn initializer<'a>(g: &'a pb::GraphProto, name: &str) -> Option<&'a pb::TensorProto> {
+pub(super) fn initializer<'a>(g: &'a pb::GraphProto, name: &str) -> Option<&'a pb::TensorProto> {
     g.initializer.iter().find(|t| t.name == name)
 }
 
