@@ -391,25 +391,10 @@ impl DirectDeconv {
         if weight.len() != c_in * c_out * 27 || output_padding.iter().any(|&p| p > 1) {
             return Err(format!("{} weights for {c_in}->{c_out}, output padding {output_padding:?}", weight.len()));
         }
-        // the transposed kernel's taps that reach parity `odd`, in the order of x[m], x[m + 1]
-        let taps = |odd: usize| -> &'static [usize] { if odd == 1 { &[2, 0] } else { &[1] } };
         let mut parts = Vec::with_capacity(8);
         for parity in 0..8 {
             let odd = [parity >> 2, (parity >> 1) & 1, parity & 1];
-            let [td, th, tw] = odd.map(taps);
-            let mut k = Vec::with_capacity(c_out * c_in * td.len() * th.len() * tw.len());
-            for co in 0..c_out {
-                for ci in 0..c_in {
-                    for &a in td {
-                        for &b in th {
-                            for &e in tw {
-                                k.push(weight[(((ci * c_out + co) * 3 + a) * 3 + b) * 3 + e]);
-                            }
-                        }
-                    }
-                }
-            }
-            let kernel = [td.len(), th.len(), tw.len()];
+            let (k, kernel) = parity_kernel(weight, c_in, c_out, parity);
             // x[m + 1] is past the end at the last m: a zero, as a pad at the end
             parts.push(DirectConv::new(&k, c_out, c_in, kernel, [0; 3], odd, [1; 3], bias.clone(), scale.clone(), shift.clone(), relu)?);
         }
@@ -434,6 +419,28 @@ impl DirectDeconv {
         }
         Ok(())
     }
+}
+
+/// The convolution kernel `[c_out][c_in][kd][kh][kw]` that computes parity `4 pd + 2 ph + pw`
+/// of a stride-2, 3x3x3, pad-1 transposed convolution (`weight` `[c_in][c_out][3][3][3]`), and
+/// its extents: per axis 1 tap on an even position, 2 on an odd one, in the order of the inputs
+/// x[m], x[m + 1] they multiply (out[2m] = x[m]·w1; out[2m+1] = x[m]·w2 + x[m+1]·w0).
+pub fn parity_kernel(weight: &[f32], c_in: usize, c_out: usize, parity: usize) -> (Vec<f32>, [usize; 3]) {
+    let taps = |odd: usize| -> &'static [usize] { if odd == 1 { &[2, 0] } else { &[1] } };
+    let [td, th, tw] = [parity >> 2, (parity >> 1) & 1, parity & 1].map(taps);
+    let mut k = Vec::with_capacity(c_out * c_in * td.len() * th.len() * tw.len());
+    for co in 0..c_out {
+        for ci in 0..c_in {
+            for &a in td {
+                for &b in th {
+                    for &e in tw {
+                        k.push(weight[(((ci * c_out + co) * 3 + a) * 3 + b) * 3 + e]);
+                    }
+                }
+            }
+        }
+    }
+    (k, [td.len(), th.len(), tw.len()])
 }
 
 impl Dims {

@@ -432,9 +432,6 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
     if c != cin {
         return None;
     }
-    // Taps of the transposed kernel that reach an output of parity `odd`, in the order of the
-    // inputs x[m], x[m + 1] they multiply (out[2m] = x[m]·w1; out[2m+1] = x[m]·w2 + x[m+1]·w0).
-    let taps = |odd: usize| -> &'static [usize] { if odd == 1 { &[2, 0] } else { &[1] } };
     let name = |s: &str| format!("{p}/{s}");
     let (mut nodes, mut inits) = (Vec::new(), Vec::new());
     if let Some(b) = &bias {
@@ -458,28 +455,15 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
     }
     let mut parts = Vec::new();
     for parity in 0..8 {
-        let (pd, ph, pw) = (parity >> 2, (parity >> 1) & 1, parity & 1);
-        let (td, th, tw) = (taps(pd), taps(ph), taps(pw));
-        let mut k = Vec::with_capacity(cout * cin * td.len() * th.len() * tw.len());
-        for co in 0..cout {
-            for ci in 0..cin {
-                for &a in td {
-                    for &b in th {
-                        for &e in tw {
-                            k.push(w[(((ci * cout + co) * 3 + a) * 3 + b) * 3 + e]);
-                        }
-                    }
-                }
-            }
-        }
+        let (k, kernel) = super::direct_conv_kernel::parity_kernel(&w, cin, cout, parity);
         let t = |s: &str| name(&format!("p{parity}/{s}"));
-        inits.push(f32_tensor(&t("weight"), &[cout, cin, td.len(), th.len(), tw.len()], k));
+        inits.push(f32_tensor(&t("weight"), &[cout, cin, kernel[0], kernel[1], kernel[2]], k));
         let mut inputs = vec![padded.clone(), t("weight")];
         if bias.is_some() {
             inputs.push(name("bias"));
         }
         let refs: Vec<&str> = inputs.iter().map(String::as_str).collect();
-        let kernel = [td.len() as i64, th.len() as i64, tw.len() as i64];
+        let kernel = kernel.map(|k| k as i64);
         nodes.push(node("Conv", &refs, &[&t("conv")], vec![attr_ints("kernel_shape", &kernel)]));
         if parity == 7 {
             parts.push(t("conv"));
@@ -536,9 +520,15 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
 /// Replaces the nodes at `remove` by `new`, inserted at index `at` (which must keep the list
 /// topologically sorted), adds `inits`, and drops the value infos of the removed outputs except
 /// `out`, which the new nodes produce again.
-fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, mut new: Vec<pb::NodeProto>, inits: Vec<pb::TensorProto>, out: &str) {
+fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, new: Vec<pb::NodeProto>, inits: Vec<pb::TensorProto>, out: &str) {
     let removed: Vec<String> = remove.iter().flat_map(|&i| g.node[i].output.clone()).collect();
     g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
+    reinsert(g, remove, at, new);
+    g.initializer.extend(inits);
+}
+
+/// Drops the nodes at `remove` and puts `new` at index `at` (of the old list).
+pub(super) fn reinsert(g: &mut pb::GraphProto, remove: &[usize], at: usize, mut new: Vec<pb::NodeProto>) {
     let mut kept: Vec<pb::NodeProto> = Vec::with_capacity(g.node.len() + new.len());
     for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
         if i == at {
@@ -549,7 +539,6 @@ fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, mut new: Vec<pb::
         }
     }
     g.node = kept;
-    g.initializer.extend(inits);
 }
 
 /// A 3x3x3 kernel `[dims[0], dims[1], 3, 3, 3]` and its optional bias.

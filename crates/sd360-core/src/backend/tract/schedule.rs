@@ -12,7 +12,7 @@ use tract_onnx::pb;
 use tract_onnx::tract_hir::internal::*;
 
 use super::direct_conv::OP_TYPE as DIRECT_CONV;
-use super::rewrite::{attr, initializer, node};
+use super::rewrite::{attr, initializer, node, reinsert};
 
 /// The ONNX op type of the ordering node (not a standard op: only our loader knows it).
 pub const OP_TYPE: &str = "Sd360After";
@@ -47,16 +47,7 @@ pub fn side_branches_first(g: &mut pb::GraphProto) -> usize {
         // main reader, keeping the node list topologically sorted
         let mut moved: Vec<pb::NodeProto> = chain.iter().map(|&i| g.node[i].clone()).collect();
         moved.push(after);
-        let mut nodes = Vec::with_capacity(g.node.len() + 1);
-        for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
-            if i == main {
-                nodes.append(&mut moved);
-            }
-            if !chain.contains(&i) {
-                nodes.push(nd);
-            }
-        }
-        g.node = nodes;
+        reinsert(g, &chain, main, moved);
         count += 1;
     }
     count
