@@ -258,6 +258,15 @@ fn epilogue_attrs(nd: &pb::NodeProto) -> TractResult<[Vec<f32>; 3]> {
     Ok([floats("bias")?, floats("scale")?, floats("shift")?])
 }
 
+/// Runs `f` with the thread pool of the plan running this op (none when single-threaded).
+pub(super) fn with_plan_pool<R>(f: impl FnOnce(Option<&rayon::ThreadPool>) -> R) -> R {
+    let executor = tract_linalg::multithread::current_tract_executor();
+    match &executor {
+        tract_linalg::multithread::Executor::MultiThread(pool) => f(Some(pool)),
+        _ => f(None),
+    }
+}
+
 /// What a fused node computes.
 #[derive(Debug, Clone, PartialEq)]
 enum Kernel {
@@ -392,14 +401,12 @@ impl EvalOp for DirectConvOp {
             let xs = xs.as_slice::<f32>()?;
             let mut yv = y.try_as_plain_ram_mut()?;
             let ys = yv.as_slice_mut::<f32>()?;
-            let executor = tract_linalg::multithread::current_tract_executor();
-            let pool = match &executor {
-                tract_linalg::multithread::Executor::MultiThread(pool) => Some(&**pool),
-                _ => None,
-            };
-            for (xn, yn) in xs.chunks_exact(in_len).zip(ys.chunks_exact_mut(out_len)) {
-                self.kernel.run(xn, input, yn, pool).map_err(|m| format_err!("{}: {m}", self.kernel.op_type()))?;
-            }
+            with_plan_pool(|pool| {
+                for (xn, yn) in xs.chunks_exact(in_len).zip(ys.chunks_exact_mut(out_len)) {
+                    self.kernel.run(xn, input, yn, pool).map_err(|m| format_err!("{}: {m}", self.kernel.op_type()))?;
+                }
+                Ok(())
+            })?;
         }
         Ok(tvec!(y.into_tvalue()))
     }

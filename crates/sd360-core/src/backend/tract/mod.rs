@@ -3,6 +3,7 @@
 
 mod direct_conv;
 mod direct_conv_kernel;
+mod direct_regression;
 pub mod rewrite;
 mod schedule;
 
@@ -84,6 +85,7 @@ impl TractBackend {
         let mut onnx = tract_onnx::onnx();
         direct_conv::register(&mut onnx);
         schedule::register(&mut onnx);
+        direct_regression::register(&mut onnx);
         let mut proto = onnx
             .proto_model_for_read(&mut &model.bytes[..])
             .map_err(|e| fail("cannot read the ONNX graph", e))?;

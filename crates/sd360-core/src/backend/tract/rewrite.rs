@@ -1,7 +1,7 @@
 //! Exact rewrites of the exported ONNX graph before tract plans it: the same function as the
 //! network of SPEC section 2, computed in an order that costs the CPU less time and memory.
 //!
-//! - **Regression** ([`regression`]). The exported tail is `Resize` (5-D, linear, half_pixel) →
+//! - **Regression** ([`regression`]; with our kernel, [`super::direct_regression`] instead). The exported tail is `Resize` (5-D, linear, half_pixel) →
 //!   `Gather` (the singleton channel) → `Softmax` over the 204 bins → `Mul` by the bin values →
 //!   `ReduceSum`. It materialises the `[204, H, W]` volume several times (about 0.45 GB each at
 //!   512x1024) and runs a generic 5-D resize. Trilinear interpolation is three 1-D
@@ -49,7 +49,11 @@ const SPATIAL: [&str; 3] = ["d", "h", "w"];
 pub fn apply(proto: &mut pb::ModelProto, own_kernel: bool) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
     let mut applied = Vec::new();
-    if let Some(note) = regression(graph, BAND_ELEMENTS)? {
+    if own_kernel {
+        if let Some(m) = find_regression(graph) {
+            applied.push(super::direct_regression::fused_regression(graph, m));
+        }
+    } else if let Some(note) = regression(graph, BAND_ELEMENTS)? {
         applied.push(note);
     }
     if let Some(note) = top_half(graph) {
@@ -127,18 +131,18 @@ pub fn regression(g: &mut pb::GraphProto, band_elements: usize) -> Result<Option
     )))
 }
 
-struct RegressionMatch {
+pub(super) struct RegressionMatch {
     /// Resize, Gather, Softmax, Mul, ReduceSum: indices into the node list.
-    nodes: [usize; 5],
-    cost: String,
-    bins: Vec<f32>,
-    n: usize,
-    d: usize,
-    h: usize,
-    w: usize,
-    k: usize,
-    out_h: usize,
-    out_w: usize,
+    pub nodes: [usize; 5],
+    pub cost: String,
+    pub bins: Vec<f32>,
+    pub n: usize,
+    pub d: usize,
+    pub h: usize,
+    pub w: usize,
+    pub k: usize,
+    pub out_h: usize,
+    pub out_w: usize,
 }
 
 fn find_regression(g: &pb::GraphProto) -> Option<RegressionMatch> {
@@ -520,7 +524,7 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
 /// Replaces the nodes at `remove` by `new`, inserted at index `at` (which must keep the list
 /// topologically sorted), adds `inits`, and drops the value infos of the removed outputs except
 /// `out`, which the new nodes produce again.
-fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, new: Vec<pb::NodeProto>, inits: Vec<pb::TensorProto>, out: &str) {
+pub(super) fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, new: Vec<pb::NodeProto>, inits: Vec<pb::TensorProto>, out: &str) {
     let removed: Vec<String> = remove.iter().flat_map(|&i| g.node[i].output.clone()).collect();
     g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
     reinsert(g, remove, at, new);
