@@ -405,7 +405,7 @@ impl EvalOp for DirectConvOp {
                 for (xn, yn) in xs.chunks_exact(in_len).zip(ys.chunks_exact_mut(out_len)) {
                     self.kernel.run(xn, input, yn, pool).map_err(|m| format_err!("{}: {m}", self.kernel.op_type()))?;
                 }
-                Ok(())
+                TractResult::Ok(())
             })?;
         }
         Ok(tvec!(y.into_tvalue()))
