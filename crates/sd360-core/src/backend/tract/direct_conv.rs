@@ -69,8 +69,7 @@ fn replace_nodes(g: &mut pb::GraphProto, fuse: fn(&pb::GraphProto, usize) -> Opt
         .collect();
     // the weights now live in the fused nodes' attributes
     let used: std::collections::HashSet<&String> = g.node.iter().flat_map(|nd| &nd.input).collect();
-    let unused: Vec<String> = g.initializer.iter().filter(|t| !used.contains(&t.name)).map(|t| t.name.clone()).collect();
-    g.initializer.retain(|t| !unused.contains(&t.name));
+    g.initializer.retain(|t| used.contains(&t.name));
     count
 }
 
@@ -177,6 +176,7 @@ pub fn direct_deconvs(g: &mut pb::GraphProto) -> usize {
 fn fuse_deconv(g: &pb::GraphProto, i: usize) -> Option<Fused> {
     let nd = &g.node[i];
     let Deconv3 { c_in, c_out, weight, bias, output_padding } = super::rewrite::deconv_3x3x3_stride_2(g, nd)?;
+    let bias = bias.unwrap_or_else(|| vec![0.0; c_out]);
     let tail = Epilogue::after(g, &nd.output[0], c_out);
     DirectDeconv::new(&weight, c_in, c_out, output_padding, bias.clone(), tail.scale.clone(), tail.shift.clone(), tail.relu).ok()?;
     let attrs = vec![

@@ -71,10 +71,11 @@ impl Regression {
     /// `fast` (which the CPU must have).
     fn run(&self, cost: &[f32], [d, h, w]: [usize; 3], out: &mut [f32], pool: Option<&rayon::ThreadPool>, fast: bool) {
         let (ty, tx, tk) = (taps(self.out_h, h), taps(self.out_w, w), taps(self.bins.len(), d));
-        let row = |(y, dst): (usize, &mut [f32])| {
+        // `plane` is one task's scratch, reused from row to row: made per row it was 0.2 MiB,
+        // above glibc's mmap threshold (64 KiB in `sd360`), a map and unmap per output row
+        let row = |plane: &mut Vec<f32>, (y, dst): (usize, &mut [f32])| {
             // the two input rows interpolated, then the columns: plane[dd][x]
             let (h0, h1, fy) = ty[y];
-            let mut plane = vec![0.0f32; d * self.out_w];
             for dd in 0..d {
                 let r0 = &cost[(dd * h + h0) * w..][..w];
                 let r1 = &cost[(dd * h + h1) * w..][..w];
@@ -88,17 +89,21 @@ impl Regression {
             #[cfg(target_arch = "x86_64")]
             if fast {
                 // SAFETY: the CPU has AVX-512 (`accelerated`); slices are sized above.
-                return unsafe { expect_avx512(&plane, self.out_w, &tk, &self.bins, dst) };
+                return unsafe { expect_avx512(plane, self.out_w, &tk, &self.bins, dst) };
             }
             let _ = fast;
-            expect_portable(&plane, self.out_w, &tk, &self.bins, dst);
+            expect_portable(plane, self.out_w, &tk, &self.bins, dst);
         };
+        let scratch = || vec![0.0f32; d * self.out_w];
         match pool {
             Some(pool) if pool.current_num_threads() > 1 => {
                 use rayon::prelude::*;
-                pool.install(|| out.par_chunks_mut(self.out_w).enumerate().for_each(row));
+                pool.install(|| out.par_chunks_mut(self.out_w).enumerate().for_each_init(scratch, row));
             }
-            _ => out.chunks_mut(self.out_w).enumerate().for_each(row),
+            _ => {
+                let mut plane = scratch();
+                out.chunks_mut(self.out_w).enumerate().for_each(|item| row(&mut plane, item));
+            }
         }
     }
 }

@@ -388,12 +388,12 @@ pub fn deconvolutions(g: &mut pb::GraphProto) -> usize {
 }
 
 /// A stride-2, 3x3x3, pad-1 transposed convolution with initializer weights
-/// (`[c_in][c_out][3][3][3]`), its bias (zeros when it has none) and output padding (0 or 1).
+/// (`[c_in][c_out][3][3][3]`), its optional bias and output padding (0 or 1).
 pub(super) struct Deconv3 {
     pub c_in: usize,
     pub c_out: usize,
     pub weight: Vec<f32>,
-    pub bias: Vec<f32>,
+    pub bias: Option<Vec<f32>>,
     pub output_padding: [usize; 3],
 }
 
@@ -422,14 +422,13 @@ pub(super) fn deconv_3x3x3_stride_2(g: &pb::GraphProto, nd: &pb::NodeProto) -> O
         c_in,
         c_out,
         weight,
-        bias: bias.unwrap_or_else(|| vec![0.0; c_out]),
+        bias,
         output_padding: [0, 1, 2].map(|a| out_pad[a] as usize),
     })
 }
 
 fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(Vec<pb::NodeProto>, Vec<pb::TensorProto>)> {
     let Deconv3 { c_in: cin, c_out: cout, weight: w, bias, output_padding } = deconv_3x3x3_stride_2(g, nd)?;
-    let bias = bias.iter().any(|&b| b != 0.0).then_some(bias);
     let out_pad = output_padding.map(|v| v as i64);
     let shape = static_shape(g, &nd.input[0])?;
     let [n, c, ld, lh, lw] = <[usize; 5]>::try_from(shape).ok()?;
