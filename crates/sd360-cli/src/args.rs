@@ -252,8 +252,11 @@ impl BackendArg {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BenchBackend {
-    /// tract on the CPU (convolutions on sd360's AVX-512 kernel where the CPU has it).
+    /// tract on the CPU (convolutions and the regression on sd360's kernels: AVX-512 or AVX2,
+    /// the best the CPU has).
     Cpu,
+    /// `cpu` with sd360's AVX2 kernels even where the CPU has AVX-512 (what CPUs without it get).
+    CpuAvx2,
     /// tract on the CPU with sd360's graph rewrites but tract's own convolutions (what the
     /// kernel gains).
     CpuTractConv,

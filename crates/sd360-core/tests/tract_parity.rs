@@ -4,7 +4,7 @@
 mod common;
 
 use common::{cost_diff, disparity_diff, fixture, fixture_input, npy_vec};
-use sd360_core::backend::tract::{TractBackend, TractOptions};
+use sd360_core::backend::tract::{Isa, TractBackend, TractOptions};
 use sd360_core::backend::Backend;
 use sd360_core::model::Model;
 
@@ -30,27 +30,29 @@ fn tract_matches_pytorch_on_the_fixture_model() {
 fn graph_rewrites_fire_on_the_export_and_are_exact() {
     let model = Model::from_path(&fixture("tiny.onnx")).unwrap();
     let input = fixture_input();
-    let run = |rewrite, own_kernel| {
-        let mut b = TractBackend::with_options(&model, &TractOptions { threads: 2, rewrite, own_kernel }).unwrap();
+    let run = |rewrite, kernel| {
+        let mut b = TractBackend::with_options(&model, &TractOptions { threads: 2, rewrite, kernel }).unwrap();
         let out = b.run(&input).unwrap();
         (b.rewrites().to_vec(), b.describe(), out)
     };
-    let (plain_notes, plain_name, plain) = run(false, false);
+    let (plain_notes, plain_name, plain) = run(false, None);
     assert!(plain_notes.is_empty() && plain_name.contains("plain graph"), "{plain_name}");
-    // our convolution kernel replaces tract's where the CPU has AVX-512 (the machines CI runs on)
-    #[cfg(target_arch = "x86_64")]
-    let vector_kernel = std::arch::is_x86_feature_detected!("avx512f");
-    #[cfg(not(target_arch = "x86_64"))]
-    let vector_kernel = false;
-    let kernels: &[bool] = if vector_kernel { &[false, true] } else { &[false] };
-    for &own_kernel in kernels {
-        let (notes, name, rewritten) = run(true, own_kernel);
+    // tract's convolutions, and ours on every vector instruction set this CPU has (CI: AVX-512
+    // and AVX2)
+    let mut kernels = vec![None];
+    kernels.extend(Isa::supported().into_iter().filter(|i| i.is_vector()).map(Some));
+    for kernel in kernels {
+        let own_kernel = kernel.is_some();
+        let (notes, name, rewritten) = run(true, kernel);
         assert!(notes.iter().any(|n| n.starts_with("regression")), "{notes:?}");
         assert!(notes.iter().any(|n| n.starts_with("deconvolution: 6 ")), "{notes:?}");
         assert!(notes.iter().any(|n| n.starts_with("cost volume: ")), "{notes:?}");
         assert!(notes.iter().any(|n| n.starts_with("schedule: 2 ")), "{notes:?}");
         let direct = notes.iter().find(|n| n.starts_with("direct convolution: "));
         assert_eq!(direct.is_some(), own_kernel, "{notes:?}");
+        if let Some(isa) = kernel {
+            assert!(direct.unwrap().contains(&format!("sd360's {isa} kernel")), "{notes:?}");
+        }
         let expected = if own_kernel { "5 exact graph rewrites" } else { "4 exact graph rewrites" };
         assert!(name.contains(expected), "{name}");
         // Exact rewrites: only the order of the sums changes (the cost-volume split sums kernel
@@ -58,7 +60,7 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
         // convolutions, 4.7e-6 and 3.1e-4 deg on ours; a wrong tap set gives 0.36 and 23 deg).
         let (cmax, c999) = cost_diff(&rewritten.cost, &plain.cost);
         let (dmax, d999, d50) = disparity_diff(&rewritten.disparity, &plain.disparity);
-        eprintln!("rewritten (own kernel: {own_kernel}) vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
+        eprintln!("rewritten (kernel: {kernel:?}) vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
         assert!(cmax < 1e-5, "cost differs by {cmax:.2e} of its range");
         assert!(d999 < 5e-4 && dmax < 2e-3, "disparity differs: max {dmax:.2e}, 99.9% {d999:.2e} deg");
         // And against PyTorch, as the plain graph is.

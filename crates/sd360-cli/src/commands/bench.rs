@@ -46,7 +46,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let info = model.info.clone();
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
+        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
         BenchBackend::Gpu => {
@@ -126,14 +126,16 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
 
 const MIB: f64 = 1024.0 * 1024.0;
 
-/// `cpu` is tract with our graph rewrites and kernel, `cpu-tract-conv` with the rewrites on
-/// tract's convolutions, `cpu-plain` the export as it is.
+/// `cpu` is tract with our graph rewrites and kernels, `cpu-avx2` the same on the AVX2 kernels,
+/// `cpu-tract-conv` the rewrites on tract's convolutions, `cpu-plain` the export as it is.
 fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
-    backend::tract::TractOptions {
-        threads: a.threads,
-        rewrite: a.backend != BenchBackend::CpuPlain,
-        own_kernel: a.backend == BenchBackend::Cpu,
-    }
+    use backend::tract::{Isa, TractOptions};
+    let kernel = match a.backend {
+        BenchBackend::Cpu => TractOptions::default().kernel,
+        BenchBackend::CpuAvx2 => Some(Isa::Avx2),
+        _ => None,
+    };
+    TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain, kernel }
 }
 
 /// One more run of a freshly planned tract backend (after the memory peaks were read), timing
@@ -217,6 +219,7 @@ fn print_profiles(report: &Value) {
 fn backend_name(b: BenchBackend) -> &'static str {
     match b {
         BenchBackend::Cpu => "cpu",
+        BenchBackend::CpuAvx2 => "cpu-avx2",
         BenchBackend::CpuTractConv => "cpu-tract-conv",
         BenchBackend::CpuPlain => "cpu-plain",
         BenchBackend::Gpu => "gpu",

@@ -5,9 +5,9 @@
 //!   stride 1 or 2 along rows, with initializer weights becomes one
 //!   `Sd360DirectConv` node, together with the `BatchNormalization` (initializer statistics) and
 //!   `Relu` that follow it when nothing else reads their inputs. The weights and the folded
-//!   per-channel scale and shift travel as the node's attributes. The backend applies it only
-//!   where the vector kernel runs (AVX-512); elsewhere tract's convolution is faster than the
-//!   portable loops.
+//!   per-channel scale and shift travel as the node's attributes, and so does the instruction
+//!   set it runs on (`isa`: AVX-512 or AVX2, [`Isa`]). The backend applies it only where a vector
+//!   kernel runs; elsewhere tract's convolution is faster than the portable loops.
 //! - **Transposed convolutions** ([`direct_deconvs`]): a stride-2, 3x3x3, pad-1 `ConvTranspose`
 //!   (and its BatchNormalization/ReLU) becomes one `Sd360DirectDeconv` node: eight parity
 //!   convolutions writing their cells of the output in place.
@@ -20,7 +20,8 @@ use tract_onnx::model::ParsingContext;
 use tract_onnx::pb;
 use tract_onnx::tract_hir::internal::*;
 
-use super::direct_conv_kernel::{accelerated, DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_ROW_TAPS};
+use super::direct_conv_kernel::{DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_ROW_TAPS};
+use super::isa::Isa;
 use super::rewrite::{attr, attr_float, attr_int, attr_ints, initializer_f32, node, single_use, Deconv3};
 
 /// The ONNX op type of the fused node (not a standard op: only our loader knows it).
@@ -35,22 +36,41 @@ pub fn register(onnx: &mut tract_onnx::model::Onnx) {
     onnx.op_register.insert(DECONV_OP_TYPE, build_deconv);
 }
 
-/// Fuses every eligible convolution (with its BatchNormalization and ReLU); returns how many.
-/// Only where [`available`]: elsewhere tract's convolution is faster than the portable loops.
-pub fn direct_convs(g: &mut pb::GraphProto) -> usize {
-    replace_nodes(g, fuse)
+/// Fuses every eligible convolution (with its BatchNormalization and ReLU) into a node that runs
+/// on `isa` (a vector one: elsewhere tract's convolution is faster than the portable loops);
+/// returns how many.
+pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa) -> usize {
+    replace_nodes(g, fuse, isa)
 }
 
-/// Whether the rewrites here fire on this CPU.
-pub fn available() -> bool {
-    accelerated()
+/// The attribute that names a fused node's instruction set.
+pub(super) fn isa_attr(isa: Isa) -> pb::AttributeProto {
+    pb::AttributeProto {
+        name: "isa".into(),
+        r#type: tract_onnx::pb::attribute_proto::AttributeType::String as i32,
+        s: isa.name().as_bytes().to_vec(),
+        ..Default::default()
+    }
 }
 
-/// Replaces every node `fuse` accepts (and the nodes it absorbs); returns how many.
-fn replace_nodes(g: &mut pb::GraphProto, fuse: fn(&pb::GraphProto, usize) -> Option<Fused>) -> usize {
+/// A fused node's instruction set (the best this CPU has when the node names none); an error
+/// when this CPU cannot run it.
+pub(super) fn node_isa(nd: &pb::NodeProto) -> TractResult<Isa> {
+    let isa = match nd.get_attr_opt::<&str>("isa")? {
+        Some(name) => name.parse::<Isa>().map_err(|m| format_err!("{} {}: {m}", nd.op_type, nd.name))?,
+        None => Isa::detect(),
+    };
+    ensure!(isa.runs_here(), "{} {}: this CPU has no {isa} (it runs {})", nd.op_type, nd.name, Isa::detect());
+    Ok(isa)
+}
+
+/// Replaces every node `fuse` accepts (and the nodes it absorbs) by its fused node on `isa`;
+/// returns how many.
+fn replace_nodes(g: &mut pb::GraphProto, fuse: fn(&pb::GraphProto, usize) -> Option<Fused>, isa: Isa) -> usize {
     let mut fused = Vec::new();
     for i in 0..g.node.len() {
-        if let Some(f) = fuse(g, i) {
+        if let Some(mut f) = fuse(g, i) {
+            f.node.attribute.push(isa_attr(isa));
             fused.push(f);
         }
     }
@@ -168,9 +188,9 @@ impl Epilogue {
 }
 
 /// Fuses every stride-2, 3x3x3, pad-1 `ConvTranspose` (with its BatchNormalization and ReLU)
-/// into one [`DECONV_OP_TYPE`] node; returns how many. Only where [`available`].
-pub fn direct_deconvs(g: &mut pb::GraphProto) -> usize {
-    replace_nodes(g, fuse_deconv)
+/// into one [`DECONV_OP_TYPE`] node on `isa`; returns how many.
+pub fn direct_deconvs(g: &mut pb::GraphProto, isa: Isa) -> usize {
+    replace_nodes(g, fuse_deconv, isa)
 }
 
 fn fuse_deconv(g: &pb::GraphProto, i: usize) -> Option<Fused> {
@@ -223,6 +243,7 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
     ensure!(pads.len() == 6 && dilation.len() == 3 && stride.len() == 3, "{OP_TYPE}: pads, dilations and strides are 3-D");
     let kernel = if spatial == 2 { [1, wdims[2], wdims[3]] } else { [wdims[2], wdims[3], wdims[4]] };
     let [bias, scale, shift] = epilogue_attrs(nd)?;
+    let isa = node_isa(nd)?;
     let conv = DirectConv::new(
         nd.get_attr_slice::<f32>("weight")?,
         wdims[0],
@@ -237,6 +258,7 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
         nd.get_attr::<i64>("relu")? != 0,
     )
     .and_then(|c| c.strided([stride[0], stride[1], stride[2]]))
+    .and_then(|c| c.with_isa(isa))
     .map_err(|m| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
     Ok((expand(DirectConvOp { kernel: Arc::new(Kernel::Conv(conv)), spatial }), vec![]))
 }
@@ -248,7 +270,9 @@ fn build_deconv(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<d
     let [bias, scale, shift] = epilogue_attrs(nd)?;
     let relu = nd.get_attr::<i64>("relu")? != 0;
     let op = [output_padding[0], output_padding[1], output_padding[2]];
+    let isa = node_isa(nd)?;
     let deconv = DirectDeconv::new(nd.get_attr_slice::<f32>("weight")?, wdims[0], wdims[1], op, bias, scale, shift, relu)
+        .and_then(|d| d.with_isa(isa))
         .map_err(|m| format_err!("{DECONV_OP_TYPE} {}: {m}", nd.name))?;
     Ok((expand(DirectConvOp { kernel: Arc::new(Kernel::Deconv(deconv)), spatial: 3 }), vec![]))
 }

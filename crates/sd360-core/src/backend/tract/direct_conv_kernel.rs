@@ -8,8 +8,15 @@
 //! matrix product scales to 1.5x on two threads. Here a tap that falls outside the volume is a
 //! masked-off lane or a skipped row, nothing is copied, and rows are independent tasks.
 //!
-//! Tile: one output row (d, h), 48 columns (three AVX-512 vectors) by 8 output channels, 24
-//! accumulators. Per input value and tap: 3 (masked) loads, 8 broadcast weights, 24 FMAs.
+//! Tiles, one output row (d, h) each, as wide as the registers allow:
+//! - AVX-512: 48 columns (three 16-lane vectors) by 8 output channels, 24 accumulators of 32
+//!   registers. Per input value and tap: 3 (masked) loads, 8 broadcast weights, 24 FMAs.
+//! - AVX2: 24 columns (three 8-lane vectors) by 4 output channels, 12 accumulators of 16
+//!   registers (3 inputs and a weight fill the rest); an 8-channel block is two passes, the
+//!   second skipped when its channels do not exist (the 1-channel classifier ends).
+//!   Per input value and tap: 3 loads, 4 broadcasts, 12 FMAs.
+//!
+//! Which one runs is [`Isa`], chosen when the graph is rewritten (`DirectConv::with_isa`).
 
 /// Output channels computed together (a last, partial block computes zeros it does not store).
 pub const CO_BLOCK: usize = 8;
@@ -17,8 +24,14 @@ pub const CO_BLOCK: usize = 8;
 pub const MAX_PLANE_TAPS: usize = 64;
 /// Widest kernel along the row (one set of lane masks per column tap).
 pub const MAX_ROW_TAPS: usize = 16;
-/// Output columns per tile: three vectors of 16.
+/// Output columns per AVX-512 tile: three vectors of 16.
 const TILE: usize = 48;
+/// Output columns per AVX2 tile: three vectors of 8.
+const TILE_AVX2: usize = 24;
+/// Output channels per AVX2 pass (half a block).
+const CO_AVX2: usize = CO_BLOCK / 2;
+
+use super::isa::Isa;
 
 /// A convolution with its weights repacked for the kernel, and the per-channel epilogue
 /// `relu?((acc + bias) * scale + shift)` (bias from the convolution, scale and shift from a
@@ -41,6 +54,8 @@ pub struct DirectConv {
     bias: Vec<f32>,
     scale: Vec<f32>,
     shift: Vec<f32>,
+    /// The instruction set the rows run on.
+    isa: Isa,
 }
 
 /// Where the convolution's output lands in the destination tensor `[c_out][dims]`: output
@@ -65,18 +80,6 @@ struct Dims {
     input: [usize; 3],
     output: [usize; 3],
     place: Place,
-}
-
-/// Whether this CPU runs the vector kernel (elsewhere the portable loops work, slowly).
-pub fn accelerated() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
 }
 
 impl DirectConv {
@@ -121,7 +124,16 @@ impl DirectConv {
                 }
             }
         }
-        Ok(Self { c_in, c_out, kernel, pad_begin, pad_end, dilation, stride: [1; 3], relu, packed, bias, scale, shift })
+        Ok(Self { c_in, c_out, kernel, pad_begin, pad_end, dilation, stride: [1; 3], relu, packed, bias, scale, shift, isa: Isa::detect() })
+    }
+
+    /// The same convolution on instruction set `isa` (the best this CPU has by default).
+    pub fn with_isa(mut self, isa: Isa) -> Result<Self, String> {
+        if !isa.runs_here() {
+            return Err(format!("this CPU has no {isa} (it runs {})", Isa::detect()));
+        }
+        self.isa = isa;
+        Ok(self)
     }
 
     /// The same convolution with strides `stride`.
@@ -160,11 +172,6 @@ impl DirectConv {
     /// [`Self::run`] into the cells of `y` (`[c_out][place.dims]`) that `place` names; the others
     /// keep their values.
     pub fn run_placed(&self, x: &[f32], input: [usize; 3], y: &mut [f32], place: Place, pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
-        self.run_with(x, input, y, place, pool, accelerated())
-    }
-
-    /// [`Self::run_placed`], on the vector kernel when `fast` (which the CPU must have).
-    fn run_with(&self, x: &[f32], input: [usize; 3], y: &mut [f32], place: Place, pool: Option<&rayon::ThreadPool>, fast: bool) -> Result<(), String> {
         let output = self.output_dims(input).ok_or_else(|| format!("input {input:?} is smaller than kernel {:?}", self.kernel))?;
         if x.len() != self.c_in * input.iter().product::<usize>() || y.len() != self.c_out * place.dims.iter().product::<usize>() {
             return Err(format!("buffers of {} and {} values for {input:?} -> {:?}", x.len(), y.len(), place.dims));
@@ -177,7 +184,7 @@ impl DirectConv {
         let out = SharedOut(y.as_mut_ptr());
         // SAFETY: each task writes the cells of its own output row only (all channels of one
         // (d, h)), so no two tasks write the same element, and `y` outlives the scope.
-        let row = |r: usize| unsafe { self.row(x, dims, r / output[1], r % output[1], out.get(), fast) };
+        let row = |r: usize| unsafe { self.row(x, dims, r / output[1], r % output[1], out.get()) };
         match pool {
             Some(pool) if pool.current_num_threads() > 1 => {
                 use rayon::prelude::*;
@@ -189,7 +196,7 @@ impl DirectConv {
     }
 
     /// One output row (all channels) at depth `od`, height `oh`.
-    unsafe fn row(&self, x: &[f32], dims: Dims, od: usize, oh: usize, y: *mut f32, fast: bool) {
+    unsafe fn row(&self, x: &[f32], dims: Dims, od: usize, oh: usize, y: *mut f32) {
         let Some(dest) = dims.dest_row(od, oh) else { return };
         // (kernel plane tap kz * kh + ky, offset of its input row in a channel): taps that fall
         // outside the volume in depth or height add zeros and are skipped
@@ -205,22 +212,21 @@ impl DirectConv {
             }
         }
         let taps = &taps[..n];
+        let y = y.wrapping_add(dest);
+        // SAFETY: `with_isa` checked that the CPU runs `self.isa`
         #[cfg(target_arch = "x86_64")]
-        if fast {
-            let y = y.wrapping_add(dest);
-            return unsafe {
-                if self.stride[2] == 1 {
-                    self.row_avx512::<1>(x.as_ptr(), dims, taps, y)
-                } else {
-                    self.row_avx512::<2>(x.as_ptr(), dims, taps, y)
-                }
-            };
+        match (self.isa, self.stride[2]) {
+            (Isa::Avx512, 1) => return unsafe { self.row_avx512::<1>(x.as_ptr(), dims, taps, y) },
+            (Isa::Avx512, _) => return unsafe { self.row_avx512::<2>(x.as_ptr(), dims, taps, y) },
+            (Isa::Avx2, 1) => return unsafe { self.row_avx2::<1>(x.as_ptr(), dims, taps, y) },
+            (Isa::Avx2, _) => return unsafe { self.row_avx2::<2>(x.as_ptr(), dims, taps, y) },
+            (Isa::Portable, _) => {}
         }
-        let _ = fast;
-        unsafe { self.row_portable(x, dims, taps, y.wrapping_add(dest)) }
+        unsafe { self.row_portable(x, dims, taps, y) }
     }
 
-    /// The same sums in plain loops, for CPUs without AVX-512 (and the tests' second opinion).
+    /// The same sums in plain loops, for CPUs without vectors we wrote for (and the tests'
+    /// second opinion).
     /// `y` points at the destination row's first cell in channel 0.
     unsafe fn row_portable(&self, x: &[f32], dims: Dims, taps: &[(usize, usize)], y: *mut f32) {
         let [id, ih, iw] = dims.input;
@@ -274,9 +280,8 @@ impl DirectConv {
         let every_other = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
         // lanes [lo, hi) of a 16-lane vector whose first element sits at `start` (may be negative)
         let lanes = |start: isize, limit: usize| -> __mmask16 {
-            let lo = (-start).clamp(0, 16);
-            let hi = (limit as isize - start).clamp(0, 16);
-            if hi <= lo { 0 } else { (((1u32 << hi) - 1) & !((1u32 << lo) - 1)) as __mmask16 }
+            let (lo, hi) = lane_range(start, limit, 16);
+            (((1u32 << hi) - 1) & !((1u32 << lo) - 1)) as __mmask16
         };
         let mut w0 = 0;
         while w0 < own {
@@ -360,6 +365,122 @@ impl DirectConv {
             w0 += TILE;
         }
     }
+
+    /// [`Self::row_avx512`] on AVX2: 24 columns by 4 channels per pass (see the module's notes).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn row_avx2<const STRIDE: usize>(&self, x: *const f32, dims: Dims, taps: &[(usize, usize)], y: *mut f32) {
+        use std::arch::x86_64::*;
+        let [id, ih, iw] = dims.input;
+        let (own, stored) = (dims.output[2], dims.columns());
+        let kw = self.kernel[2];
+        let ktaps: usize = self.kernel.iter().product();
+        let chan_in = id * ih * iw;
+        let chan_out = dims.channel_out();
+        let step = dims.place.step[2];
+        // per column tap: the input column of the tile's first output, and per vector of input
+        // (3, or 6 for stride 2) its lanes inside the row: all (a plain load), some (a masked one)
+        let mut start = [0isize; MAX_ROW_TAPS];
+        let mut load = [[_mm256_setzero_si256(); 6]; MAX_ROW_TAPS];
+        let mut full = [[false; 6]; MAX_ROW_TAPS];
+        let mut w0 = 0;
+        while w0 < own {
+            for kx in 0..kw {
+                start[kx] = (w0 * STRIDE) as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
+                for u in 0..3 * STRIDE {
+                    let (lo, hi) = lane_range(start[kx] + 8 * u as isize, iw, 8);
+                    load[kx][u] = lane_mask_avx2(lo, hi);
+                    full[kx][u] = lo == 0 && hi == 8;
+                }
+            }
+            macro_rules! ld {
+                ($p:expr, $kx:expr, $u:expr) => {{
+                    // masked-off lanes are never read, so the address may lie outside
+                    let at = $p.wrapping_add(8 * $u);
+                    if full[$kx][$u] { _mm256_loadu_ps(at) } else { _mm256_maskload_ps(at, load[$kx][$u]) }
+                }};
+            }
+            // the even lanes of 16 consecutive values: 8 outputs 2 apart
+            macro_rules! even {
+                ($lo:expr, $hi:expr) => {{
+                    let s = _mm256_shuffle_ps::<0b10_00_10_00>($lo, $hi); // lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6
+                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(s)))
+                }};
+            }
+            for block in 0..self.c_out.div_ceil(CO_BLOCK) {
+                let wb = self.packed.as_ptr().add(block * self.c_in * ktaps * CO_BLOCK);
+                let channels = CO_BLOCK.min(self.c_out - block * CO_BLOCK);
+                for pass in 0..channels.div_ceil(CO_AVX2) {
+                    let mut acc = [[_mm256_setzero_ps(); CO_AVX2]; 3];
+                    for ci in 0..self.c_in {
+                        let xc = x.add(ci * chan_in);
+                        let wc = wb.add(ci * ktaps * CO_BLOCK + pass * CO_AVX2);
+                        for &(t, roff) in taps {
+                            let xr = xc.add(roff);
+                            for kx in 0..kw {
+                                let p = xr.wrapping_offset(start[kx]);
+                                let (x0, x1, x2);
+                                if STRIDE == 1 {
+                                    x0 = ld!(p, kx, 0);
+                                    x1 = ld!(p, kx, 1);
+                                    x2 = ld!(p, kx, 2);
+                                } else {
+                                    x0 = even!(ld!(p, kx, 0), ld!(p, kx, 1));
+                                    x1 = even!(ld!(p, kx, 2), ld!(p, kx, 3));
+                                    x2 = even!(ld!(p, kx, 4), ld!(p, kx, 5));
+                                }
+                                let wp = wc.add((t * kw + kx) * CO_BLOCK);
+                                for c in 0..CO_AVX2 {
+                                    let wv = _mm256_broadcast_ss(&*wp.add(c));
+                                    acc[0][c] = _mm256_fmadd_ps(x0, wv, acc[0][c]);
+                                    acc[1][c] = _mm256_fmadd_ps(x1, wv, acc[1][c]);
+                                    acc[2][c] = _mm256_fmadd_ps(x2, wv, acc[2][c]);
+                                }
+                            }
+                        }
+                    }
+                    // through memory, as in the AVX-512 tile (keeps the accumulators in registers)
+                    let mut tile = [0.0f32; 3 * CO_AVX2 * 8];
+                    for v in 0..3 {
+                        for c in 0..CO_AVX2 {
+                            _mm256_storeu_ps(tile.as_mut_ptr().add((c * 3 + v) * 8), acc[v][c]);
+                        }
+                    }
+                    for c in 0..CO_AVX2.min(channels - pass * CO_AVX2) {
+                        let co = block * CO_BLOCK + pass * CO_AVX2 + c;
+                        let (b, s, t) = (_mm256_set1_ps(self.bias[co]), _mm256_set1_ps(self.scale[co]), _mm256_set1_ps(self.shift[co]));
+                        let out = y.wrapping_add(co * chan_out);
+                        for v in 0..3 {
+                            let first = w0 + 8 * v;
+                            if first >= stored {
+                                break;
+                            }
+                            let n = (stored - first).min(8);
+                            let sum = _mm256_loadu_ps(tile.as_ptr().add((c * 3 + v) * 8));
+                            let mut r = _mm256_fmadd_ps(_mm256_add_ps(sum, b), s, t);
+                            if self.relu {
+                                r = _mm256_max_ps(r, _mm256_setzero_ps());
+                            }
+                            let at = out.add(first * step);
+                            if step == 1 && n == 8 {
+                                _mm256_storeu_ps(at, r);
+                            } else if step == 1 {
+                                _mm256_maskstore_ps(at, lane_mask_avx2(0, n), r);
+                            } else {
+                                // no scatter in AVX2
+                                let mut lanes = [0.0f32; 8];
+                                _mm256_storeu_ps(lanes.as_mut_ptr(), r);
+                                for (i, &value) in lanes.iter().enumerate().take(n) {
+                                    *at.add(i * step) = value;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            w0 += TILE_AVX2;
+        }
+    }
 }
 
 /// A stride-2, 3x3x3, pad-1 transposed convolution as eight convolutions, one per parity of the
@@ -399,6 +520,12 @@ impl DirectDeconv {
             parts.push(DirectConv::new(&k, c_out, c_in, kernel, [0; 3], odd, [1; 3], bias.clone(), scale.clone(), shift.clone(), relu)?);
         }
         Ok(Self { c_in, c_out, output_padding, parts })
+    }
+
+    /// The same on instruction set `isa` (see [`DirectConv::with_isa`]).
+    pub fn with_isa(self, isa: Isa) -> Result<Self, String> {
+        let parts = self.parts.into_iter().map(|p| p.with_isa(isa)).collect::<Result<_, _>>()?;
+        Ok(Self { parts, ..self })
     }
 
     /// 2L - 1 + output padding per axis.
@@ -476,6 +603,25 @@ impl SharedOut {
     }
 }
 
+/// Lanes `[lo, hi)` of a `width`-lane vector whose first element sits at column `start` (may be
+/// negative) of a row of `limit` columns.
+fn lane_range(start: isize, limit: usize, width: isize) -> (usize, usize) {
+    let lo = (-start).clamp(0, width);
+    let hi = (limit as isize - start).clamp(0, width);
+    if hi <= lo { (0, 0) } else { (lo as usize, hi as usize) }
+}
+
+/// An AVX2 `maskload`/`maskstore` mask of lanes `[lo, hi)` (sign bit set).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn lane_mask_avx2(lo: usize, hi: usize) -> std::arch::x86_64::__m256i {
+    use std::arch::x86_64::*;
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let above = _mm256_cmpgt_epi32(lane, _mm256_set1_epi32(lo as i32 - 1));
+    let below = _mm256_cmpgt_epi32(_mm256_set1_epi32(hi as i32), lane);
+    _mm256_and_si256(above, below)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -548,7 +694,7 @@ mod tests {
     /// Runs `conv` on a seeded input with rows over two threads, on the vector kernel or the
     /// portable loops, into `place` (dense when `None`), and returns the largest error relative
     /// to the output's scale; cells `place` does not name must keep their sentinel.
-    fn worst_error(conv: &Naive, input: [usize; 3], seed: u64, fast: bool, place: Option<Place>) -> f32 {
+    fn worst_error(conv: &Naive, input: [usize; 3], seed: u64, isa: Isa, place: Option<Place>) -> f32 {
         let x = values(conv.op.c_in * input.iter().product::<usize>(), seed);
         let out = conv.op.output_dims(input).unwrap();
         let dense = naive(conv, &x, input);
@@ -569,7 +715,7 @@ mod tests {
         }
         let mut got = vec![-7.0f32; want.len()];
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        conv.op.run_with(&x, input, &mut got, place, Some(&pool), fast).unwrap();
+        conv.op.clone().with_isa(isa).unwrap().run_placed(&x, input, &mut got, place, Some(&pool)).unwrap();
         let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
         want.iter().zip(&got).map(|(w, g)| (w - g).abs() / scale).fold(0.0, |m: f32, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) })
     }
@@ -579,9 +725,6 @@ mod tests {
         conv
     }
 
-    fn kernels() -> &'static [bool] {
-        if accelerated() { &[true, false] } else { &[false] }
-    }
 
     #[test]
     fn matches_a_textbook_convolution() {
@@ -602,13 +745,13 @@ mod tests {
             ("3-D stride 3x1x1", strided(case(2, 8, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 15), [3, 1, 1]), [7, 3, 20]),
         ];
         for (what, conv, input) in &cases {
-            for &fast in kernels() {
-                let e = worst_error(conv, *input, 7, fast, None);
+            for isa in Isa::supported() {
+                let e = worst_error(conv, *input, 7, isa, None);
                 // float sums in a different order: a few ulps of the output's scale
-                assert!(e < 1e-5, "{what}: relative error {e} (vector kernel: {fast})");
+                assert!(e < 1e-5, "{what}: relative error {e} ({isa})");
             }
         }
-        eprintln!("direct convolution checked on: {}", if accelerated() { "AVX-512 and portable loops" } else { "portable loops (no AVX-512 here)" });
+        eprintln!("direct convolution checked on: {:?}", Isa::supported());
     }
 
     #[test]
@@ -619,9 +762,9 @@ mod tests {
         let input = [3, 4, 21];
         for (offset, dims) in [([1, 0, 1], [6, 7, 42]), ([0, 1, 0], [5, 8, 41]), ([0, 0, 0], [6, 8, 42])] {
             let place = Place { dims, offset, step: [2, 2, 2] };
-            for &fast in kernels() {
-                let e = worst_error(&conv, input, 11, fast, Some(place));
-                assert!(e < 1e-5, "{place:?}: relative error {e} (vector kernel: {fast})");
+            for isa in Isa::supported() {
+                let e = worst_error(&conv, input, 11, isa, Some(place));
+                assert!(e < 1e-5, "{place:?}: relative error {e} ({isa})");
             }
         }
     }
@@ -658,13 +801,15 @@ mod tests {
             let out = deconv.output_dims(input).unwrap();
             assert_eq!(out, [0, 1, 2].map(|a| 2 * input[a] - 1 + output_padding[a]));
             let want = naive_deconv(&x, &w, c_in, c_out, input, out);
-            let mut got = vec![f32::NAN; want.len()];
             let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-            deconv.run(&x, input, &mut got, Some(&pool)).unwrap();
-            let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs() / scale).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
-            // NaN: a cell no parity wrote
-            assert!(worst < 1e-5, "{input:?} {output_padding:?}: relative error {worst} (vector kernel: {})", accelerated());
+            for isa in Isa::supported() {
+                let mut got = vec![f32::NAN; want.len()];
+                deconv.clone().with_isa(isa).unwrap().run(&x, input, &mut got, Some(&pool)).unwrap();
+                let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs() / scale).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
+                // NaN: a cell no parity wrote
+                assert!(worst < 1e-5, "{input:?} {output_padding:?}: relative error {worst} ({isa})");
+            }
         }
     }
 

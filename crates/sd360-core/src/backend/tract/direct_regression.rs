@@ -6,6 +6,7 @@
 //! and a tenth of the CPU run with the softmax. Here each output row interpolates its two input
 //! rows, then its columns, then per 16 output pixels (one vector) the K bins two taps at a time,
 //! with the softmax's maximum, exponentials and both sums in registers: no volume is ever made.
+//! The bins loop has an AVX-512 (16 pixels), an AVX2 (8 pixels) and a portable version ([`Isa`]).
 
 use std::sync::Arc;
 
@@ -13,8 +14,8 @@ use tract_onnx::model::ParsingContext;
 use tract_onnx::pb;
 use tract_onnx::tract_hir::internal::*;
 
-use super::direct_conv::with_plan_pool;
-use super::direct_conv_kernel::accelerated;
+use super::direct_conv::{isa_attr, node_isa, with_plan_pool};
+use super::isa::Isa;
 use super::rewrite::{attr_float, attr_int, linear_weights, node, splice, RegressionMatch};
 
 /// The ONNX op type of the fused tail (not a standard op: only our loader knows it).
@@ -24,14 +25,15 @@ pub fn register(onnx: &mut tract_onnx::model::Onnx) {
     onnx.op_register.insert(OP_TYPE, build);
 }
 
-/// Replaces the exported tail (Resize, Gather, Softmax, Mul, ReduceSum) by one node.
-pub fn fused_regression(g: &mut pb::GraphProto, m: RegressionMatch) -> String {
+/// Replaces the exported tail (Resize, Gather, Softmax, Mul, ReduceSum) by one node that runs on
+/// `isa`.
+pub fn fused_regression(g: &mut pb::GraphProto, m: RegressionMatch, isa: Isa) -> String {
     let RegressionMatch { nodes, cost, bins, k, out_h, out_w, .. } = m;
     let out = g.node[nodes[4]].output[0].clone();
-    let attrs = vec![attr_float("bins", &bins), attr_int("out_h", out_h as i64), attr_int("out_w", out_w as i64)];
+    let attrs = vec![attr_float("bins", &bins), attr_int("out_h", out_h as i64), attr_int("out_w", out_w as i64), isa_attr(isa)];
     let new = vec![node(OP_TYPE, &[&cost], &[&out], attrs)];
     splice(g, &nodes, nodes[0], new, Vec::new(), &out);
-    format!("regression: trilinear resize, softmax and expectation fused in sd360's kernel (no {k}x{out_h}x{out_w} volume)")
+    format!("regression: trilinear resize, softmax and expectation fused in sd360's {isa} kernel (no {k}x{out_h}x{out_w} volume)")
 }
 
 fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn InferenceOp>, Vec<String>)> {
@@ -39,7 +41,8 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
     let out_h: usize = nd.get_attr("out_h")?;
     let out_w: usize = nd.get_attr("out_w")?;
     ensure!(!bins.is_empty() && out_h > 0 && out_w > 0, "{OP_TYPE} {}: empty output", nd.name);
-    Ok((expand(Regression { bins: Arc::new(bins), out_h, out_w }), vec![]))
+    let isa = node_isa(nd)?;
+    Ok((expand(Regression { bins: Arc::new(bins), out_h, out_w, isa }), vec![]))
 }
 
 /// `[n, 1, D, H, W]` costs to `[n, out_h, out_w]` expected bin values.
@@ -48,6 +51,8 @@ pub struct Regression {
     bins: Arc<Vec<f32>>,
     out_h: usize,
     out_w: usize,
+    /// Runs on this CPU (`node_isa` checked).
+    isa: Isa,
 }
 impl Eq for Regression {}
 
@@ -67,9 +72,8 @@ fn taps(n_out: usize, n_in: usize) -> Vec<(usize, usize, f32)> {
 }
 
 impl Regression {
-    /// One image: `cost` is `[d][h][w]`, `out` `[out_h][out_w]`; on the vector kernel when
-    /// `fast` (which the CPU must have).
-    fn run(&self, cost: &[f32], [d, h, w]: [usize; 3], out: &mut [f32], pool: Option<&rayon::ThreadPool>, fast: bool) {
+    /// One image: `cost` is `[d][h][w]`, `out` `[out_h][out_w]`.
+    fn run(&self, cost: &[f32], [d, h, w]: [usize; 3], out: &mut [f32], pool: Option<&rayon::ThreadPool>) {
         let (ty, tx, tk) = (taps(self.out_h, h), taps(self.out_w, w), taps(self.bins.len(), d));
         // `plane` is one task's scratch, reused from row to row: made per row it was 0.2 MiB,
         // above glibc's mmap threshold (64 KiB in `sd360`), a map and unmap per output row
@@ -86,12 +90,13 @@ impl Regression {
                     *p = a + fy * (b - a);
                 }
             }
+            // SAFETY: the CPU runs `self.isa` (`node_isa`); slices are sized above.
             #[cfg(target_arch = "x86_64")]
-            if fast {
-                // SAFETY: the CPU has AVX-512 (`accelerated`); slices are sized above.
-                return unsafe { expect_avx512(plane, self.out_w, &tk, &self.bins, dst) };
+            match self.isa {
+                Isa::Avx512 => return unsafe { expect_avx512(plane, self.out_w, &tk, &self.bins, dst) },
+                Isa::Avx2 => return unsafe { expect_avx2(plane, self.out_w, &tk, &self.bins, dst) },
+                Isa::Portable => {}
             }
-            let _ = fast;
             expect_portable(plane, self.out_w, &tk, &self.bins, dst);
         };
         let scratch = || vec![0.0f32; d * self.out_w];
@@ -168,15 +173,69 @@ unsafe fn exp_avx512(x: std::arch::x86_64::__m512) -> std::arch::x86_64::__m512 
     use std::arch::x86_64::*;
     let x = _mm512_max_ps(x, _mm512_set1_ps(-104.0));
     let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)));
-    // r = x - n ln2 in two parts (Cody-Waite), so r keeps its low bits
-    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_145_75), x);
-    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428_606_8e-6), r);
-    let c = [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0f32];
-    let mut y = _mm512_set1_ps(c[0]);
-    for &ci in &c[1..] {
+    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_HI), x);
+    let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(LN2_LO), r);
+    let mut y = _mm512_set1_ps(EXP_POLY[0]);
+    for &ci in &EXP_POLY[1..] {
         y = _mm512_fmadd_ps(y, r, _mm512_set1_ps(ci));
     }
     _mm512_scalef_ps(y, n)
+}
+
+/// ln 2 in two parts (Cody-Waite): r = x - n ln2 keeps its low bits.
+const LN2_HI: f32 = 0.693_145_75;
+const LN2_LO: f32 = 1.428_606_8e-6;
+/// e^r, |r| <= ln2 / 2, by Horner: the Taylor coefficients of degree 6 down to 0.
+const EXP_POLY: [f32; 7] = [1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0];
+
+/// [`expect_avx512`] on 8 lanes.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn expect_avx2(plane: &[f32], out_w: usize, tk: &[(usize, usize, f32)], bins: &[f32], dst: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let k = tk.len();
+    let mut q = vec![_mm256_setzero_ps(); k];
+    let p = plane.as_ptr();
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let mut x = 0;
+    while x < out_w {
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((out_w - x).min(8) as i32), lane);
+        let mut max = _mm256_set1_ps(f32::NEG_INFINITY);
+        for (j, &(d0, d1, f)) in tk.iter().enumerate() {
+            let a = _mm256_maskload_ps(p.add(d0 * out_w + x), mask);
+            let b = _mm256_maskload_ps(p.add(d1 * out_w + x), mask);
+            let v = _mm256_fmadd_ps(_mm256_set1_ps(f), _mm256_sub_ps(b, a), a);
+            q[j] = v;
+            max = _mm256_max_ps(max, v);
+        }
+        let (mut sum, mut weighted) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+        for (qj, &bin) in q.iter().zip(bins) {
+            let e = exp_avx2(_mm256_sub_ps(*qj, max));
+            sum = _mm256_add_ps(sum, e);
+            weighted = _mm256_fmadd_ps(e, _mm256_set1_ps(bin), weighted);
+        }
+        _mm256_maskstore_ps(dst.as_mut_ptr().add(x), mask, _mm256_div_ps(weighted, sum));
+        x += 8;
+    }
+}
+
+/// [`exp_avx512`] without `scalef`: 2^n is built in the exponent bits, so x is clamped at -87
+/// (n >= -126, the smallest normal). Below that it returns about e^-87 = 1.6e-38 rather than
+/// less: in a softmax whose largest term is e^0 = 1, 204 such terms change nothing in f32.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn exp_avx2(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use std::arch::x86_64::*;
+    let x = _mm256_max_ps(x, _mm256_set1_ps(-87.0));
+    let n = _mm256_round_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_ps(x, _mm256_set1_ps(std::f32::consts::LOG2_E)));
+    let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(LN2_HI), x);
+    let r = _mm256_fnmadd_ps(n, _mm256_set1_ps(LN2_LO), r);
+    let mut y = _mm256_set1_ps(EXP_POLY[0]);
+    for &ci in &EXP_POLY[1..] {
+        y = _mm256_fmadd_ps(y, r, _mm256_set1_ps(ci));
+    }
+    let two_n = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_add_epi32(_mm256_cvtps_epi32(n), _mm256_set1_epi32(127))));
+    _mm256_mul_ps(y, two_n)
 }
 
 impl Expansion for Regression {
@@ -224,7 +283,7 @@ impl EvalOp for Regression {
             let ys = yv.as_slice_mut::<f32>()?;
             with_plan_pool(|pool| {
                 for (xn, yn) in xs.chunks_exact(d * h * w).zip(ys.chunks_exact_mut(self.out_h * self.out_w)) {
-                    self.run(xn, [d, h, w], yn, pool, accelerated());
+                    self.run(xn, [d, h, w], yn, pool);
                 }
             });
         }
@@ -272,25 +331,27 @@ mod tests {
     #[test]
     fn matches_the_full_volume_softmax_and_expectation() {
         let (d, h, w, out_h, out_w) = (6, 3, 5, 9, 37); // 37 columns: two full vectors and a tail
-        let mut s = 7u64;
-        let cost: Vec<f32> = (0..d * h * w)
-            .map(|_| {
-                s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 12.0 // logits spread over +-6
-            })
-            .collect();
         let bins: Vec<f32> = (0..4 * d).map(|j| j as f32 * 0.9).collect();
-        let op = Regression { bins: Arc::new(bins.clone()), out_h, out_w };
-        let want = reference(&cost, [d, h, w], &bins, out_h, out_w);
-        let mut got = vec![f32::NAN; out_h * out_w];
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        op.run(&cost, [d, h, w], &mut got, Some(&pool), accelerated());
-        let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
-        // bins up to 21.6: a few ulps of the result
-        assert!(worst < 2e-5, "largest difference {worst} (vector kernel: {})", accelerated());
-        let mut portable = vec![f32::NAN; out_h * out_w];
-        op.run(&cost, [d, h, w], &mut portable, None, false);
-        let worst = want.iter().zip(&portable).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
-        assert!(worst < 2e-5, "portable loops: largest difference {worst}");
+        // logits spread over +-6, and over +-150 (exponents below -87: the underflow clamps; the
+        // logits' own f32 rounding, 1e-5 at 150, moves the result by as much)
+        for (spread, tolerance) in [(12.0f32, 2e-5), (300.0, 1e-4)] {
+            let mut s = 7u64;
+            let cost: Vec<f32> = (0..d * h * w)
+                .map(|_| {
+                    s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    ((s >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * spread
+                })
+                .collect();
+            let want = reference(&cost, [d, h, w], &bins, out_h, out_w);
+            for isa in Isa::supported() {
+                let op = Regression { bins: Arc::new(bins.clone()), out_h, out_w, isa };
+                let mut got = vec![f32::NAN; out_h * out_w];
+                op.run(&cost, [d, h, w], &mut got, Some(&pool));
+                let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
+                // bins up to 21.6: a few ulps of the result
+                assert!(worst < tolerance, "{isa}, spread {spread}: largest difference {worst}");
+            }
+        }
     }
 }

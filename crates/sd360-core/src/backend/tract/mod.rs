@@ -4,10 +4,12 @@
 mod direct_conv;
 mod direct_conv_kernel;
 mod direct_regression;
+pub mod isa;
 pub mod rewrite;
 mod schedule;
 
 use super::{Backend, NetworkOutput};
+pub use isa::Isa;
 use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::preprocess::NetworkInput;
@@ -57,14 +59,15 @@ pub struct TractOptions {
     /// Apply the exact graph rewrites of [`rewrite`] (on by default; off for parity checks and
     /// for benchmarking the plain export).
     pub rewrite: bool,
-    /// Run convolutions on sd360's own kernel where the CPU has AVX-512 (on by default; off to
-    /// compare with tract's convolutions).
-    pub own_kernel: bool,
+    /// Run convolutions and the regression on sd360's own kernels, on this instruction set
+    /// (the CPU must have it). Default: the best this CPU has, AVX-512 or AVX2; `None` (the
+    /// default on other CPUs): tract's convolutions, also to compare with them.
+    pub kernel: Option<Isa>,
 }
 
 impl Default for TractOptions {
     fn default() -> Self {
-        Self { threads: 0, rewrite: true, own_kernel: true }
+        Self { threads: 0, rewrite: true, kernel: Some(Isa::detect()).filter(|i| i.is_vector()) }
     }
 }
 
@@ -90,7 +93,10 @@ impl TractBackend {
             .proto_model_for_read(&mut &model.bytes[..])
             .map_err(|e| fail("cannot read the ONNX graph", e))?;
         let rewrites = if options.rewrite {
-            rewrite::apply(&mut proto, options.own_kernel && direct_conv::available()).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
+            if let Some(isa) = options.kernel.filter(|i| !i.runs_here()) {
+                return Err(Error::Invalid(format!("sd360's {isa} kernel: this CPU has no {isa} (it runs {})", Isa::detect())));
+            }
+            rewrite::apply(&mut proto, options.kernel).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
         } else {
             Vec::new()
         };

@@ -37,6 +37,7 @@
 use tract_onnx::pb;
 use tract_onnx::pb::attribute_proto::AttributeType;
 use tract_onnx::pb::tensor_proto::DataType;
+use super::isa::Isa;
 
 /// Elements of one band of the upsampled volume (rows x W x bins): 8 Mi floats, 32 MiB.
 const BAND_ELEMENTS: usize = 8 << 20;
@@ -44,14 +45,15 @@ const BAND_ELEMENTS: usize = 8 << 20;
 /// Names of the spatial axes 2, 3, 4 of a 5-D volume, for the nodes a rewrite makes per axis.
 const SPATIAL: [&str; 3] = ["d", "h", "w"];
 
-/// Applies every rewrite; returns a line per rewrite that fired. `own_kernel`: fuse
-/// convolutions into sd360's kernel (the CPU must have it: [`super::direct_conv`]).
-pub fn apply(proto: &mut pb::ModelProto, own_kernel: bool) -> Result<Vec<String>, String> {
+/// Applies every rewrite; returns a line per rewrite that fired. `kernel`: fuse convolutions and
+/// the regression into sd360's kernels on that instruction set (a vector one the CPU runs:
+/// [`super::direct_conv`]); `None`: tract's convolutions.
+pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
     let mut applied = Vec::new();
-    if own_kernel {
+    if let Some(isa) = kernel {
         if let Some(m) = find_regression(graph) {
-            applied.push(super::direct_regression::fused_regression(graph, m));
+            applied.push(super::direct_regression::fused_regression(graph, m, isa));
         }
     } else if let Some(note) = regression(graph, BAND_ELEMENTS)? {
         applied.push(note);
@@ -59,10 +61,10 @@ pub fn apply(proto: &mut pb::ModelProto, own_kernel: bool) -> Result<Vec<String>
     if let Some(note) = top_half(graph) {
         applied.push(note);
     }
-    if own_kernel {
-        let n = super::direct_conv::direct_deconvs(graph);
+    if let Some(isa) = kernel {
+        let n = super::direct_conv::direct_deconvs(graph, isa);
         if n > 0 {
-            applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each, written in place by sd360's kernel"));
+            applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each, written in place by sd360's {isa} kernel"));
         }
     } else {
         let n = deconvolutions(graph);
@@ -71,9 +73,11 @@ pub fn apply(proto: &mut pb::ModelProto, own_kernel: bool) -> Result<Vec<String>
         }
     }
     // last: the convolutions the rewrites above made are candidates too
-    let n = if own_kernel { super::direct_conv::direct_convs(graph) } else { 0 };
-    if n > 0 {
-        applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's AVX-512 kernel"));
+    if let Some(isa) = kernel {
+        let n = super::direct_conv::direct_convs(graph, isa);
+        if n > 0 {
+            applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's {isa} kernel"));
+        }
     }
     let n = super::schedule::side_branches_first(graph);
     if n > 0 {
