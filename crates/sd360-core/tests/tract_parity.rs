@@ -55,6 +55,8 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
         }
         let expected = if own_kernel { "5 exact graph rewrites" } else { "4 exact graph rewrites" };
         assert!(name.contains(expected), "{name}");
+        let kernels = kernel.map_or_else(|| "tract's convolutions".to_string(), |isa| format!("sd360's {isa} kernels"));
+        assert!(name.ends_with(&kernels), "{name}");
         // Exact rewrites: only the order of the sums changes (the cost-volume split sums kernel
         // taps before multiplying: cost 2.7e-6, disparity 99.9 % 1.4e-4 deg on tract's
         // convolutions, 4.7e-6 and 3.1e-4 deg on ours; a wrong tap set gives 0.36 and 23 deg).

@@ -29,6 +29,8 @@ pub struct TractBackend {
     height: usize,
     width: usize,
     rewrites: Vec<String>,
+    /// The instruction set of sd360's kernels in the graph (`None`: tract's convolutions).
+    kernel: Option<Isa>,
 }
 
 /// One node's share of a profiled run.
@@ -138,7 +140,8 @@ impl TractBackend {
             .map_err(|e| fail("cannot optimise the graph", e))?
             .into_runnable_with_options(&run_options)
             .map_err(|e| fail("cannot plan the graph", e))?;
-        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites })
+        let kernel = options.kernel.filter(|_| options.rewrite);
+        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites, kernel })
     }
 
     fn inputs(&self, input: &NetworkInput) -> Result<TVec<TValue>> {
@@ -241,7 +244,8 @@ impl Backend for TractBackend {
             1 => "1 exact graph rewrite".to_string(),
             n => format!("{n} exact graph rewrites"),
         };
-        format!("tract {TRACT_VERSION} on the CPU, {} threads, {rewrites}", self.threads)
+        let kernels = self.kernel.map_or_else(|| "tract's convolutions".to_string(), |isa| format!("sd360's {isa} kernels"));
+        format!("tract {TRACT_VERSION} on the CPU, {} threads, {rewrites}, {kernels}", self.threads)
     }
 
     fn run(&mut self, input: &NetworkInput) -> Result<NetworkOutput> {
