@@ -22,7 +22,7 @@ use tract_onnx::tract_hir::internal::*;
 
 use super::direct_conv_kernel::{DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_ROW_TAPS};
 use super::isa::Isa;
-use super::rewrite::{attr, attr_float, attr_int, attr_ints, initializer_f32, node, single_use, Deconv3};
+use super::rewrite::{attr, attr_float, attr_int, attr_ints, attr_string, initializer_f32, node, single_use, Deconv3};
 
 /// The ONNX op type of the fused node (not a standard op: only our loader knows it).
 pub const OP_TYPE: &str = "Sd360DirectConv";
@@ -45,23 +45,17 @@ pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa) -> usize {
 
 /// The attribute that names a fused node's instruction set.
 pub(super) fn isa_attr(isa: Isa) -> pb::AttributeProto {
-    pb::AttributeProto {
-        name: "isa".into(),
-        r#type: tract_onnx::pb::attribute_proto::AttributeType::String as i32,
-        s: isa.name().as_bytes().to_vec(),
-        ..Default::default()
-    }
+    attr_string("isa", isa.name())
 }
 
 /// A fused node's instruction set (the best this CPU has when the node names none); an error
 /// when this CPU cannot run it.
 pub(super) fn node_isa(nd: &pb::NodeProto) -> TractResult<Isa> {
     let isa = match nd.get_attr_opt::<&str>("isa")? {
-        Some(name) => name.parse::<Isa>().map_err(|m| format_err!("{} {}: {m}", nd.op_type, nd.name))?,
-        None => Isa::detect(),
+        Some(name) => name.parse::<Isa>(),
+        None => Ok(Isa::detect()),
     };
-    ensure!(isa.runs_here(), "{} {}: this CPU has no {isa} (it runs {})", nd.op_type, nd.name, Isa::detect());
-    Ok(isa)
+    isa.and_then(Isa::require).map_err(|m| format_err!("{} {}: {m}", nd.op_type, nd.name))
 }
 
 /// Replaces every node `fuse` accepts (and the nodes it absorbs) by its fused node on `isa`;

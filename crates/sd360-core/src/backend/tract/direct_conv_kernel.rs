@@ -129,10 +129,7 @@ impl DirectConv {
 
     /// The same convolution on instruction set `isa` (the best this CPU has by default).
     pub fn with_isa(mut self, isa: Isa) -> Result<Self, String> {
-        if !isa.runs_here() {
-            return Err(format!("this CPU has no {isa} (it runs {})", Isa::detect()));
-        }
-        self.isa = isa;
+        self.isa = isa.require()?;
         Ok(self)
     }
 
@@ -691,8 +688,8 @@ mod tests {
         Naive { op, weight }
     }
 
-    /// Runs `conv` on a seeded input with rows over two threads, on the vector kernel or the
-    /// portable loops, into `place` (dense when `None`), and returns the largest error relative
+    /// Runs `conv` on a seeded input with rows over two threads, on instruction set `isa`, into
+    /// `place` (dense when `None`), and returns the largest error relative
     /// to the output's scale; cells `place` does not name must keep their sentinel.
     fn worst_error(conv: &Naive, input: [usize; 3], seed: u64, isa: Isa, place: Option<Place>) -> f32 {
         let x = values(conv.op.c_in * input.iter().product::<usize>(), seed);
@@ -724,7 +721,6 @@ mod tests {
         conv.op = conv.op.strided(stride).unwrap();
         conv
     }
-
 
     #[test]
     fn matches_a_textbook_convolution() {

@@ -41,6 +41,11 @@ impl Isa {
         self <= Isa::detect()
     }
 
+    /// `self`, or the error that says this CPU cannot run it.
+    pub fn require(self) -> Result<Isa, String> {
+        if self.runs_here() { Ok(self) } else { Err(format!("this CPU has no {self} (it runs {})", Isa::detect())) }
+    }
+
     /// Every instruction set this CPU runs, best first (what the kernel tests cover).
     pub fn supported() -> Vec<Isa> {
         [Isa::Avx512, Isa::Avx2, Isa::Portable].into_iter().filter(|i| i.runs_here()).collect()
@@ -100,5 +105,9 @@ mod tests {
         assert_eq!(here.first(), Some(&Isa::detect()));
         assert!(here.contains(&Isa::Portable));
         assert!(here.windows(2).all(|w| w[0] > w[1]));
+        assert_eq!(Isa::Portable.require(), Ok(Isa::Portable));
+        if !Isa::Avx512.runs_here() {
+            assert!(Isa::Avx512.require().unwrap_err().contains("this CPU has no AVX-512"));
+        }
     }
 }

@@ -95,8 +95,8 @@ impl TractBackend {
             .proto_model_for_read(&mut &model.bytes[..])
             .map_err(|e| fail("cannot read the ONNX graph", e))?;
         let rewrites = if options.rewrite {
-            if let Some(isa) = options.kernel.filter(|i| !i.runs_here()) {
-                return Err(Error::Invalid(format!("sd360's {isa} kernel: this CPU has no {isa} (it runs {})", Isa::detect())));
+            if let Some(isa) = options.kernel {
+                isa.require().map_err(|m| Error::Invalid(format!("sd360's {isa} kernel: {m}")))?;
             }
             rewrite::apply(&mut proto, options.kernel).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
         } else {
