@@ -1,4 +1,4 @@
-"""Command line: python -m sd360_torch {train,export,convert,fixtures,eval,bench} --help."""
+"""Command line: python -m sd360_torch {train,export,import-onnx,convert,fixtures,eval,bench} --help."""
 
 from __future__ import annotations
 
@@ -40,7 +40,10 @@ TRAIN_HELP = {
     "total_steps": "stop (with a checkpoint) once the run has made this many steps in all",
     "max_steps": "stop (with a checkpoint) after this many steps of this invocation",
     "time_budget": "stop (with a checkpoint) before this many seconds have passed",
-    "init_weights": "start from this weights file (e.g. SF3D fine-tuning from MP3D)",
+    "init_weights": "start a new run from this weights file or exported .onnx model (e.g. SF3D "
+                    "fine-tuning from MP3D); ignored once --out has a checkpoint",
+    "init_calibration_samples": "training samples that re-estimate the statistics of BatchNorms "
+                                "an ONNX export folded into convolutions (0: leave them folded)",
     "baseline": "camera baseline in metres for the depth metrics",
     "sync_bn": "SyncBatchNorm across DistributedDataParallel ranks",
     "augment": "colour jitter (shared, and up to 10 % per camera), sensor noise, horizontal flips and circular rolls",
@@ -87,8 +90,31 @@ def _cmd_export(args) -> None:
 
     result = export_weights(args.weights, args.out, height=args.height, width=args.width,
                             wrap_pad=args.wrap_pad, preprocess=args.preprocess,
-                            dynamic_batch=args.dynamic_batch, verify=not args.no_verify)
+                            dynamic_batch=args.dynamic_batch, verify=not args.no_verify,
+                            keep_batchnorm=args.keep_batchnorm)
     _report_export(result)
+
+
+def _cmd_import_onnx(args) -> None:
+    from .export import read_metadata, verification_inputs, verify_onnx
+    from .import_onnx import OnnxImportError, import_onnx_weights
+
+    try:
+        imported = import_onnx_weights(args.onnx, args.out)
+    except OnnxImportError as e:
+        sys.exit(f"error: {args.onnx}: {e}")
+    n = len(imported.model.state_dict())
+    print(f"wrote {args.out} ({n} tensors, {imported.model.cfg.height}-row model, "
+          f"pre-processing {imported.preprocess}, sha256 {imported.sha256[:12]}...)")
+    if imported.folded_batchnorm:
+        print(f"  {len(imported.folded_batchnorm)} BatchNorm layers were folded into their convolutions "
+              "in the ONNX: rebuilt as convolution + bias (the same function in eval mode); "
+              "`train --init-weights` re-estimates their statistics before fine-tuning")
+    if args.verify:
+        md = read_metadata(args.onnx)
+        hw = (int(md["sd360.input_height"]), int(md["sd360.input_width"]))
+        for k, v in verify_onnx(args.onnx, imported.model, verification_inputs(hw[0], hw)).items():
+            print(f"  onnxruntime (the ONNX) vs PyTorch (imported) {k}: {v:.3g}")
 
 
 def _report_export(result: dict) -> None:
@@ -166,8 +192,18 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True, help="output .onnx")
     e.add_argument("--preprocess", choices=PREPROCESS_MODES, help="override the recorded mode")
     e.add_argument("--dynamic-batch", action="store_true", help="symbolic batch dimension")
+    e.add_argument("--keep-batchnorm", action="store_true",
+                   help="keep every BatchNormalization (no folding into convolutions), so that "
+                   "import-onnx recovers the weights exactly")
     size_args(e)
     e.set_defaults(func=_cmd_export)
+
+    i = sub.add_parser("import-onnx", help="exported ONNX -> weights file (to fine-tune or re-export)")
+    i.add_argument("onnx", help="a model written by `export` (its metadata rebuilds the architecture)")
+    i.add_argument("-o", "--out", required=True, help="weights file to write (.pt)")
+    i.add_argument("--verify", action="store_true",
+                   help="run onnxruntime on the file and PyTorch on the imported weights, print the differences")
+    i.set_defaults(func=_cmd_import_onnx)
 
     c = sub.add_parser("convert", help="reference checkpoint.tar -> weights file (+ ONNX)")
     c.add_argument("checkpoint", help="the reference implementation's checkpoint.tar")

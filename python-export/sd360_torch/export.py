@@ -10,6 +10,13 @@ with a dynamic batch.
 PyTorch's dynamo exporter emits opset 18; none of the nodes this network needs changed meaning
 between 17 and 18 (Pad only gained an optional `axes` input, Resize two optional attributes), so
 the model is relabelled 17 after every node has been checked against its opset-17 schema.
+
+The exporter's optimiser folds a BatchNormalization into the convolution before it wherever that
+convolution's weight has no other user (the polar branch and the whole 3-D aggregation, which
+run once; the colour branch runs twice on shared weights and keeps its BatchNorms). The folded
+file computes the same function but no longer holds the BatchNorm's four tensors, so the weights
+cannot be recovered from it exactly. `keep_batchnorm=True` skips that one rewrite: the file then
+carries every tensor of the state dict and `import_onnx` restores it bit for bit.
 """
 
 from __future__ import annotations
@@ -131,8 +138,33 @@ def graph_problems(model: onnx.ModelProto) -> list[str]:
     return sorted({n.op_type for n in model.graph.node if n.op_type in bad})
 
 
+_BATCHNORM_FUSIONS = ("FuseBatchNormIntoConv", "FuseBatchNormIntoConvTranspose", "FuseBatchNormIntoGemm")
+
+
+def _optimize_keeping_batchnorm(program) -> None:
+    """The exporter's own optimisation pass without its BatchNorm-into-convolution rewrites."""
+    from unittest import mock
+
+    import onnxscript.rewriter as rewriter
+
+    rules = rewriter._DEFAULT_REWRITE_RULES
+    kept = tuple(r for r in rules if r.name not in _BATCHNORM_FUSIONS)
+    if len(kept) == len(rules):
+        raise RuntimeError("onnxscript's BatchNorm fusion rules were not found (renamed?); "
+                           "cannot export with every BatchNorm kept")
+    with mock.patch.object(rewriter, "_DEFAULT_REWRITE_RULES", kept):
+        program.optimize()
+
+
+def folded_convolutions(model: onnx.ModelProto) -> list[str]:
+    """Weights of convolutions that carry a bias: none of ours has one unless a BN was folded."""
+    return [n.input[1] for n in model.graph.node
+            if n.op_type in ("Conv", "ConvTranspose") and len(n.input) > 2 and n.input[2]]
+
+
 def export_onnx(model: SD360Net, path: str | Path, *, input_hw: tuple[int, int],
-                metadata: dict[str, str], batch: int = 1, dynamic_batch: bool = False) -> onnx.ModelProto:
+                metadata: dict[str, str], batch: int = 1, dynamic_batch: bool = False,
+                keep_batchnorm: bool = False) -> onnx.ModelProto:
     h, w = input_hw
     if h % 16 or w % 16:
         raise ValueError(f"export size {h}x{w}: H and W must be multiples of 16")
@@ -150,8 +182,12 @@ def export_onnx(model: SD360Net, path: str | Path, *, input_hw: tuple[int, int],
         warnings.simplefilter("ignore")
         program = torch.onnx.export(ExportWrapper(model), args, dynamo=True, opset_version=18,
                                     input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
-                                    verbose=False, **kwargs)
+                                    verbose=False, optimize=not keep_batchnorm, **kwargs)
+        if keep_batchnorm:
+            _optimize_keeping_batchnorm(program)
     proto = relabel_opset(program.model_proto, OPSET)
+    if keep_batchnorm and folded_convolutions(proto):
+        raise RuntimeError(f"BatchNorm folded despite keep_batchnorm: {folded_convolutions(proto)[:3]}")
     bad = graph_problems(proto)
     if bad:
         raise ValueError(f"exported graph contains {bad}; the Rust backends cannot run it")
@@ -207,7 +243,7 @@ def verification_inputs(cfg_height: int, input_hw: tuple[int, int], batch: int =
 def export_weights(weights: str | Path, out: str | Path, *, height: int | None = None,
                    width: int | None = None, wrap_pad: int = DEFAULT_WRAP_PAD,
                    preprocess: str | None = None, dynamic_batch: bool = False,
-                   verify: bool = True) -> dict:
+                   verify: bool = True, keep_batchnorm: bool = False) -> dict:
     """Export a weights file; the size defaults to the trained H and trained W + 2·wrap_pad."""
     from .checkpoint import load_weights
 
@@ -218,7 +254,8 @@ def export_weights(weights: str | Path, out: str | Path, *, height: int | None =
     meta = build_metadata(model.cfg, preprocess=preprocess or record["preprocess"], trained_hw=(th, tw),
                           input_hw=(h, w), wrap_pad=wrap_pad, baseline=record["baseline"],
                           provenance=record.get("provenance"))
-    export_onnx(model, out, input_hw=(h, w), metadata=meta, dynamic_batch=dynamic_batch)
+    export_onnx(model, out, input_hw=(h, w), metadata=meta, dynamic_batch=dynamic_batch,
+                keep_batchnorm=keep_batchnorm)
     result = {"path": str(out), "input_hw": [h, w], "metadata": meta}
     if verify:
         result["parity"] = verify_onnx(out, model, verification_inputs(model.cfg.height, (h, w)))

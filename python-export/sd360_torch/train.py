@@ -5,6 +5,8 @@ validation so far), `metrics.jsonl` (one JSON object per log event) and `train_c
 Running the same command again resumes from `last.pt`; if only `best.pt` is left, training goes
 on from its weights and progress with a fresh optimiser. `--max-steps` and `--time-budget` make a
 run stop cleanly (checkpoint written) so that it can be continued by a later session.
+A fresh run directory can start from `init_weights`: a weights file or an exported ONNX model
+(import_onnx.py); its file name and sha256 stay in the provenance of every later checkpoint.
 
 Epochs count from 0: epoch e uses lr 1e-3 while e < lr_decay_epoch and 1e-4 after, and the LCV
 filter is learned from epoch lcv_freeze_epochs on (so it is frozen for exactly that many epochs;
@@ -19,6 +21,7 @@ import os
 import random
 import signal
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,7 +77,8 @@ class TrainConfig:
     max_steps: int | None = None  # optimiser steps in this invocation
     total_steps: int | None = None  # optimiser steps of the whole run, across resumptions
     time_budget: float | None = None  # seconds of this invocation
-    init_weights: str | None = None
+    init_weights: str | None = None  # weights file or .onnx; used only when --out has no checkpoint
+    init_calibration_samples: int = 16  # see _init_from: statistics for BNs an ONNX export folded
     baseline: float = DEFAULT_BASELINE_M
     sync_bn: bool = False
     progress: bool = True
@@ -132,6 +136,7 @@ class Trainer:
         self.samples_seen = 0
         self.best = {"metric": cfg.best_metric, "value": None, "epoch": None, "step": None, "metrics": None}
         self.last_val: dict | None = None
+        self.init_source: dict | None = None  # what init_weights was, once and for all resumptions
         self.resumed_from = self._resume()
 
         self.net = self.model
@@ -168,6 +173,7 @@ class Trainer:
             for k in ("epoch", "step_in_epoch", "global_step", "samples_seen", "best", "last_val"):
                 setattr(self, k, ck[k])
             set_rng_state(ck["rng"])
+            self.init_source = ck["weights"].get("provenance", {}).get("init_weights")
             return str(last)
         if best.exists():
             record = torch.load(best, map_location="cpu", weights_only=False)
@@ -177,11 +183,56 @@ class Trainer:
             self.epoch, self.step_in_epoch = p.get("epoch", 0), p.get("step_in_epoch", 0)
             self.global_step, self.samples_seen = p.get("global_step", 0), p.get("samples_seen", 0)
             self.best = p.get("best", self.best)
+            self.init_source = p.get("init_weights")
             return str(best)
         if self.cfg.init_weights:
-            self._load_model_state(torch.load(self.cfg.init_weights, map_location="cpu", weights_only=False))
+            self.init_source = self._init_from(Path(self.cfg.init_weights))
             return self.cfg.init_weights
         return None
+
+    def _init_from(self, path: Path) -> dict:
+        """Load a weights file or an exported ONNX model; what to record about it.
+
+        An ONNX export may have folded BatchNorms into convolutions (export.py): the import is
+        exact in eval mode, but train mode would normalise those layers by batch statistics
+        that their identity BNs know nothing about, so a fine-tune would start from another
+        network. A few training samples give them statistics again first (import_onnx.py).
+        """
+        from .import_onnx import file_sha256, import_onnx
+
+        is_onnx = path.suffix.lower() == ".onnx"
+        if is_onnx:
+            imported = import_onnx(path)
+            record = weights_record(imported.model, imported.preprocess, imported.trained_hw,
+                                    imported.baseline,
+                                    {**imported.provenance, "imported_from": imported.import_record(path)})
+        else:
+            record = torch.load(path, map_location="cpu", weights_only=False)
+        self._load_model_state(record)
+        record = record.get("weights", record)
+        if record.get("preprocess") != self.cfg.preprocess:
+            warnings.warn(f"{path} expects pre-processing {record.get('preprocess')!r}, "
+                          f"this run uses {self.cfg.preprocess!r}")
+        provenance = record.get("provenance") or {}
+        imported_from = provenance.get("imported_from") or {}
+        folded = [] if imported_from.get("batchnorm_calibrated") else list(imported_from.get("folded_batchnorm", []))
+        used = self._calibrate_batchnorm(folded) if folded else 0
+        return {"file": str(path), "sha256": file_sha256(path), "format": "onnx" if is_onnx else "weights",
+                "folded_batchnorm": len(folded), "calibration_samples": used, "provenance": provenance}
+
+    def _calibrate_batchnorm(self, bn_names: list[str]) -> int:
+        from .import_onnx import recalibrate_folded_batchnorm
+
+        n = min(self.cfg.init_calibration_samples, len(self.train_set))
+        if n <= 0:
+            return 0
+        self.train_set.set_epoch(0)
+        samples = [self.train_set[i] for i in range(n)]
+        batches = []
+        for i in range(0, n, self.cfg.batch_size):
+            b = collate(samples[i:i + self.cfg.batch_size])
+            batches.append(tuple(b[k].to(self.device) for k in ("top", "bottom", "polar")))
+        return recalibrate_folded_batchnorm(self.model, bn_names, batches)
 
     def _load_model_state(self, record: dict) -> None:
         if "weights" in record:
@@ -259,6 +310,7 @@ class Trainer:
             "best": self.best,
             "torch": torch.__version__,
             "seed": c.seed,
+            "init_weights": self.init_source,
         }
 
     def weights(self) -> dict:

@@ -12,6 +12,13 @@ import pytest
 import torch
 from PIL import Image
 
+from sd360_torch.config import ModelConfig
+from sd360_torch.fixtures import synthetic_pair, tame_batchnorm
+from sd360_torch.model import SD360Net
+from sd360_torch.preprocess import polar_map, preprocess_image
+
+TAMED_HW = (64, 128)
+
 # One thread: the machines running these tests share two cores with other builds, and an
 # oversubscribed multi-threaded step is several times slower than a single-threaded one.
 torch.set_num_threads(1)
@@ -51,3 +58,24 @@ def dataset_factory(tmp_path):
 @pytest.fixture
 def fake_dataset(dataset_factory) -> Path:
     return dataset_factory({"train": 6, "val": 2})
+
+
+def taming_batches(hw=TAMED_HW) -> list[tuple[torch.Tensor, ...]]:
+    polar = torch.from_numpy(polar_map(*hw))[None]
+    batches = []
+    for seed in range(2):
+        t, b, _ = synthetic_pair(hw, seed)
+        batches.append((preprocess_image(t, "ours")[None], preprocess_image(b, "ours")[None], polar))
+    return batches
+
+
+@pytest.fixture(scope="module")
+def tamed() -> SD360Net:
+    """A tiny model (widths / 8, one block per layer, 64 rows) with BN statistics of real inputs.
+
+    The architecture is the one `Trainer` builds for the fake dataset with width_div 8, max_blocks 1.
+    """
+    torch.manual_seed(1)
+    model = SD360Net(ModelConfig.scaled(width_div=8, max_blocks=1, height=TAMED_HW[0]))
+    tame_batchnorm(model, taming_batches())
+    return model

@@ -9,24 +9,10 @@ from sd360_torch.checkpoint import atomic_save, weights_record
 from sd360_torch.config import NUM_LEVELS, ModelConfig
 from sd360_torch.export import (build_metadata, export_onnx, export_weights, read_metadata,
                                 relabel_opset, verification_inputs, verify_onnx)
-from sd360_torch.fixtures import synthetic_pair, tame_batchnorm
-from sd360_torch.model import SD360Net
+from sd360_torch.fixtures import synthetic_pair
 from sd360_torch.preprocess import polar_map, preprocess_image
 
-HW = (64, 128)
-
-
-@pytest.fixture(scope="module")
-def tamed():
-    torch.manual_seed(1)
-    model = SD360Net(ModelConfig.scaled(width_div=8, max_blocks=1, height=HW[0]))
-    polar = torch.from_numpy(polar_map(*HW))[None]
-    batches = []
-    for seed in range(2):
-        t, b, _ = synthetic_pair(HW, seed)
-        batches.append((preprocess_image(t, "ours")[None], preprocess_image(b, "ours")[None], polar))
-    tame_batchnorm(model, batches)
-    return model
+HW = (64, 128)  # the `tamed` model's size (conftest.py)
 
 
 def dims(value_info):
