@@ -46,36 +46,70 @@ TRAIN_HELP = {
                                 "an ONNX export folded into convolutions (0: leave them folded)",
     "baseline": "camera baseline in metres for the depth metrics",
     "sync_bn": "SyncBatchNorm across DistributedDataParallel ranks",
-    "augment": "colour jitter (shared, and up to 10 % per camera), sensor noise, horizontal flips and circular rolls",
+    "augment": "all training augmentation (the --aug-* flags); validation is never augmented",
     "progress": "tqdm progress bars",
+    # Augment (augment.py), as --aug-<field>
+    "aug_brightness": "brightness factor range 1 +- this",
+    "aug_contrast": "contrast factor range 1 +- this",
+    "aug_saturation": "saturation factor range 1 +- this",
+    "aug_hue": "hue rotation range +- this many turns (RAFT-Stereo: 0.5/pi)",
+    "aug_gamma": "gamma range 1 +- this (CREStereo: 0.2)",
+    "aug_asymmetric_prob": "probability that each camera draws its own colour jitter (else both share one)",
+    "aug_camera_mismatch": "extra per-camera brightness and contrast factor, 1 +- this, always",
+    "aug_grey_prob": "probability of turning both images grey",
+    "aug_hflip_prob": "probability of a horizontal flip of images and disparity",
+    "aug_roll": "circular yaw shift of images, disparity and mask by a random number of columns",
+    "aug_eraser_prob": "probability of occlusion boxes on the bottom image (mean colour)",
+    "aug_eraser_max_boxes": "at most this many boxes (at least one)",
+    "aug_eraser_min_size": "smallest box side as a fraction of the image height",
+    "aug_eraser_max_size": "largest box side as a fraction of the image height",
+    "aug_noise_std": "Gaussian noise sigma drawn in [0, this] per image (0..1 intensities)",
 }
 
 
-def _add_dataclass_arguments(parser: argparse.ArgumentParser, cls) -> None:
+def _add_dataclass_arguments(parser: argparse.ArgumentParser, cls, prefix: str = "") -> None:
+    """One flag per field; a field that is itself a dataclass gives `--<field>-<its field>` flags."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
-        flag = "--" + f.name.replace("_", "-")
+        name = prefix + f.name
         hint = hints[f.name]
-        help_ = TRAIN_HELP.get(f.name, "")
+        if dataclasses.is_dataclass(hint):
+            _add_dataclass_arguments(parser, hint, prefix=name + "_")
+            continue
+        flag = "--" + name.replace("_", "-")
+        help_ = TRAIN_HELP.get(name, "")
         required = f.default is dataclasses.MISSING
         if hint is bool:
             if f.default:
-                parser.add_argument("--no-" + f.name.replace("_", "-"), dest=f.name,
+                parser.add_argument("--no-" + name.replace("_", "-"), dest=name,
                                     action="store_false", help=f"disable: {help_}")
             else:
-                parser.add_argument(flag, action="store_true", help=help_)
+                parser.add_argument(flag, dest=name, action="store_true", help=help_)
             continue
         base = next((t for t in typing.get_args(hint) if t is not type(None)), hint)
-        parser.add_argument(flag, type=base, required=required,
+        default = f"{f.default:.4g}" if isinstance(f.default, float) else f.default
+        parser.add_argument(flag, dest=name, type=base, required=required,
                             default=None if required else f.default,
-                            help=f"{help_} (default: {f.default})" if not required else help_)
+                            help=f"{help_} (default: {default})" if not required else help_)
+
+
+def _dataclass_from_arguments(cls, values: dict, prefix: str = ""):
+    """The inverse of `_add_dataclass_arguments`: a `cls` from parsed arguments."""
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        name = prefix + f.name
+        if dataclasses.is_dataclass(hints[f.name]):
+            kwargs[f.name] = _dataclass_from_arguments(hints[f.name], values, name + "_")
+        elif name in values:
+            kwargs[f.name] = values[name]
+    return cls(**kwargs)
 
 
 def _cmd_train(args) -> None:
     from .train import TrainConfig, main
 
-    fields = {f.name for f in dataclasses.fields(TrainConfig)}
-    cfg = TrainConfig(**{k: v for k, v in vars(args).items() if k in fields})
+    cfg = _dataclass_from_arguments(TrainConfig, vars(args))
     if cfg.crop_width == 0:
         cfg.crop_width = None
     if cfg.val_split == "":

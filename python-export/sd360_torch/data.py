@@ -1,7 +1,9 @@
-"""Reader for the paper's MP3D / SF3D layout and geometry-preserving augmentation.
+"""Reader for the paper's MP3D / SF3D layout, with augmentation (augment.py) and a sampler.
 
 Layout: <root>/<split>/image_up/<n>.png, image_down/<n>.png, disp_up/<n>.npy (float disparity in
-degrees for the top view, 0 = invalid). The top ("up") camera is the reference.
+degrees for the top view, 0 = invalid). The top ("up") camera is the reference. Optionally
+valid_up/<n>.png (8-bit, 255 = ground truth valid, 0 = not): a renderer can then mark sky at
+infinity, whose disparity is 0, as valid. Without that folder 0 means invalid, as in the paper.
 
 Every random choice of a sample is drawn from a generator seeded by (seed, epoch, index), so a
 run is reproducible whatever the number of loader workers or ranks, and resumes mid-epoch exactly.
@@ -10,7 +12,6 @@ run is reproducible whatever the number of loader workers or ranks, and resumes 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -18,34 +19,10 @@ import torch
 from PIL import Image
 from torch.utils.data import Dataset, Sampler
 
-from .preprocess import GRAY_WEIGHTS, check_mode, image_to_tensor, normalize_colour, polar_map
+from .augment import Augment, add_noise, colour, erase
+from .preprocess import check_mode, image_to_tensor, normalize_colour, polar_map
 
-
-@dataclass(frozen=True)
-class Augment:
-    """Only augmentations that keep the top/bottom epipolar geometry valid.
-
-    Colour jitter is photometric; a horizontal flip and a circular roll act on longitude only,
-    which is periodic and carries no disparity. A vertical flip would swap the camera roles and
-    is never applied.
-
-    Two real cameras never expose alike and their sensors are noisy, while our renderer's two
-    views agree to the last bit: `camera_mismatch` adds a brightness and contrast factor of its
-    own to each camera (uniform in 1 ± it), and `noise_std` adds Gaussian noise to each image,
-    its sigma drawn uniformly in [0, noise_std] per image (0..1 intensity units).
-    """
-
-    brightness: float = 0.4
-    contrast: float = 0.4
-    saturation: float = 0.4
-    hflip_prob: float = 0.5
-    roll: bool = True
-    camera_mismatch: float = 0.1
-    noise_std: float = 0.02
-
-    @classmethod
-    def none(cls) -> "Augment":
-        return cls(0.0, 0.0, 0.0, 0.0, False, 0.0, 0.0)
+__all__ = ["Augment", "EpochSampler", "StereoPairs", "collate", "list_samples"]
 
 
 def list_samples(root: Path, split: str) -> list[str]:
@@ -58,23 +35,21 @@ def list_samples(root: Path, split: str) -> list[str]:
                or not (base / "disp_up" / f"{n}.npy").exists()]
     if missing:
         raise FileNotFoundError(f"{len(missing)} samples in {base} lack image_down or disp_up, e.g. {missing[:3]}")
+    if (base / "valid_up").is_dir():
+        # A partial mask folder would silently mix two meanings of disparity 0: refuse it.
+        missing = [n for n in names if not (base / "valid_up" / f"{n}.png").exists()]
+        if missing:
+            raise FileNotFoundError(f"{base / 'valid_up'} exists but lacks {len(missing)} masks, e.g. {missing[:3]}")
     if not names:
         raise FileNotFoundError(f"no samples in {up}")
     return sorted(names, key=lambda n: (len(n), n))  # numeric names in numeric order
 
 
-def _jitter(rgb: torch.Tensor, b: float, c: float, s: float) -> torch.Tensor:
-    """Brightness, contrast, saturation factors on [3, H, W] in [0, 1] (torchvision's formulas)."""
-    w = rgb.new_tensor(GRAY_WEIGHTS).view(3, 1, 1)
-    rgb = (rgb * b).clamp(0, 1)
-    mean = (rgb * w).sum(0).mean()
-    rgb = ((rgb - mean) * c + mean).clamp(0, 1)
-    grey = (rgb * w).sum(0, keepdim=True)
-    return ((rgb - grey) * s + grey).clamp(0, 1)
-
-
 class StereoPairs(Dataset):
-    """Samples as dicts: top, bottom [3,H,w], polar [1,H,w], disparity [H,w] (degrees, 0 = invalid).
+    """Samples as dicts: top, bottom [3,H,w], polar [1,H,w], disparity [H,w] (degrees), valid [H,w].
+
+    `valid` is the ground truth's own mask: valid_up where the split has it, else disparity > 0.
+    Loss and metrics further drop disparities outside [0, 68) (loss.valid_mask).
 
     `height` resizes every sample to the model's row count (disparity in degrees does not change
     with resolution; it is resampled nearest-neighbour so that invalid zeros are not blended).
@@ -86,6 +61,7 @@ class StereoPairs(Dataset):
                  limit: int | None = None):
         self.base = Path(root) / split
         self.names = list_samples(root, split)[:limit]
+        self.has_masks = (self.base / "valid_up").is_dir()
         self.mode = check_mode(mode)
         self.height = height
         self.crop_width = crop_width
@@ -99,59 +75,66 @@ class StereoPairs(Dataset):
     def __len__(self) -> int:
         return len(self.names)
 
-    def _load(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def _load(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         top = Image.open(self.base / "image_up" / f"{name}.png").convert("RGB")
         bottom = Image.open(self.base / "image_down" / f"{name}.png").convert("RGB")
         disp = np.load(self.base / "disp_up" / f"{name}.npy").astype(np.float32)
         if disp.ndim == 3:
             disp = disp[..., 0]
-        if top.size != bottom.size or top.size != (disp.shape[1], disp.shape[0]):
+        mask = None
+        if self.has_masks:
+            mask = Image.open(self.base / "valid_up" / f"{name}.png")
+            if mask.mode not in ("L", "1", "P"):
+                raise ValueError(f"sample {name}: valid_up must be an 8-bit single-channel PNG, got mode {mask.mode}")
+            mask = mask.convert("L")
+        sizes = {top.size, bottom.size, (disp.shape[1], disp.shape[0])} | ({mask.size} if mask is not None else set())
+        if len(sizes) > 1:
             raise ValueError(f"sample {name}: sizes differ (top {top.size}, bottom {bottom.size}, "
-                             f"disparity {disp.shape[::-1]})")
+                             f"disparity {disp.shape[::-1]}" + (f", valid_up {mask.size})" if mask is not None else ")"))
         if self.height is not None and top.height != self.height:
             w = round(top.width * self.height / top.height)
             size = (w, self.height)
             top = top.resize(size, Image.BILINEAR)
             bottom = bottom.resize(size, Image.BILINEAR)
             disp = np.array(Image.fromarray(disp).resize(size, Image.NEAREST))
-        return np.asarray(top), np.asarray(bottom), disp
+            mask = mask.resize(size, Image.NEAREST) if mask is not None else None
+        valid = np.asarray(mask) > 127 if mask is not None else disp > 0
+        return np.asarray(top), np.asarray(bottom), disp, valid
 
     def __getitem__(self, index: int) -> dict:
         name = self.names[index]
-        top_u8, bottom_u8, disp = self._load(name)
+        top_u8, bottom_u8, disp, valid = self._load(name)
         top, bottom = image_to_tensor(top_u8), image_to_tensor(bottom_u8)
         disp = torch.from_numpy(np.ascontiguousarray(disp))
+        valid = torch.from_numpy(np.ascontiguousarray(valid))
         h, w = disp.shape
         polar = torch.from_numpy(polar_map(h, w))
         rng = np.random.default_rng([self.seed, self.epoch, index])
         a = self.augment
 
-        if a.brightness or a.contrast or a.saturation or a.camera_mismatch:
-            # Shared factors (the same scene through the same optics), times a small one per camera.
-            f = [1.0 + rng.uniform(-m, m) for m in (a.brightness, a.contrast, a.saturation)]
-            own = lambda: [f[0] * (1.0 + rng.uniform(-a.camera_mismatch, a.camera_mismatch)),
-                           f[1] * (1.0 + rng.uniform(-a.camera_mismatch, a.camera_mismatch)), f[2]]
-            top, bottom = _jitter(top, *own()), _jitter(bottom, *own())
+        # Colour on the whole panorama, then geometry. The eraser comes after the crop, so that
+        # its boxes land in the training view (RAFT-Stereo erases before cropping, on images
+        # little larger than its crops; ours are 2-8 times wider than a crop).
+        top, bottom = colour(top, bottom, a, rng)
         if a.hflip_prob and rng.random() < a.hflip_prob:
-            top, bottom, disp = top.flip(-1), bottom.flip(-1), disp.flip(-1)
+            top, bottom, disp, valid = (t.flip(-1) for t in (top, bottom, disp, valid))
         if a.roll:
             shift = int(rng.integers(w))
-            top, bottom, disp = (t.roll(shift, dims=-1) for t in (top, bottom, disp))
+            top, bottom, disp, valid = (t.roll(shift, dims=-1) for t in (top, bottom, disp, valid))
         if self.crop_width is not None and self.crop_width < w:
             x0 = int(rng.integers(w - self.crop_width + 1))
             sl = slice(x0, x0 + self.crop_width)
             # The polar map depends on the row only, and crops keep every row, so it stays valid.
-            top, bottom, disp, polar = top[..., sl], bottom[..., sl], disp[..., sl], polar[..., sl]
-        if a.noise_std:
-            noisy = lambda t: (t + torch.from_numpy(
-                rng.normal(0.0, rng.uniform(0.0, a.noise_std), t.shape).astype(np.float32))).clamp(0, 1)
-            top, bottom = noisy(top), noisy(bottom)
+            top, bottom, disp, valid, polar = (t[..., sl] for t in (top, bottom, disp, valid, polar))
+        bottom = erase(bottom, a, rng, h)
+        top, bottom = add_noise(top, a, rng), add_noise(bottom, a, rng)
 
         return {
             "top": normalize_colour(top, self.mode).contiguous(),
             "bottom": normalize_colour(bottom, self.mode).contiguous(),
             "polar": polar.contiguous(),
             "disparity": disp.contiguous(),
+            "valid": valid.contiguous(),
             "index": index,
         }
 
@@ -190,6 +173,6 @@ class EpochSampler(Sampler[int]):
 
 
 def collate(batch: list[dict]) -> dict:
-    out = {k: torch.stack([b[k] for b in batch]) for k in ("top", "bottom", "polar", "disparity")}
+    out = {k: torch.stack([b[k] for b in batch]) for k in ("top", "bottom", "polar", "disparity", "valid")}
     out["index"] = torch.tensor([b["index"] for b in batch])
     return out

@@ -46,5 +46,6 @@ def evaluate(model: SD360Net, dataset, device: torch.device, pad: int = 0, bf16:
         s = dataset[i]
         disp = predict(model, s["top"][None].to(device), s["bottom"][None].to(device),
                        s["polar"][None].to(device), pad, bf16)
-        averager.add(image_metrics(disp[0].cpu().numpy(), s["disparity"].numpy(), baseline, MAX_DISP))
+        averager.add(image_metrics(disp[0].cpu().numpy(), s["disparity"].numpy(), baseline, MAX_DISP,
+                                   valid=s["valid"].numpy() if "valid" in s else None))
     return averager.result()

@@ -1,7 +1,8 @@
 """Evaluation metrics of the paper's Table I (SPEC section 5).
 
-Per image: disparity MAE/RMSE (degrees) over 0 < gt < 68; depth MAE/RMSE (metres) from Eq. 1 over
-pixels whose ground-truth depth is positive, with round(0.05·H) rows dropped at the top and at the
+Per image: disparity MAE/RMSE (degrees) over 0 < gt < 68 (over 0 <= gt < 68 inside the dataset's
+own valid mask where it has one); depth MAE/RMSE (metres) from Eq. 1 over pixels whose
+ground-truth depth is positive (and inside that mask), with round(0.05·H) rows dropped at the top and at the
 bottom (26 rows at H = 512: rows 26..485, the reference's `[26:486]`). Dataset figures are means
 of the per-image figures. Negative ground-truth depths (near the north pole, Eq. 1 is geometry and
 not a bug) are excluded as the reference's `depth_gt > 0` mask does.
@@ -45,15 +46,27 @@ def depth_to_disparity(depth: np.ndarray, baseline: float = DEFAULT_BASELINE_M) 
 
 
 def image_metrics(pred: np.ndarray, gt: np.ndarray, baseline: float = DEFAULT_BASELINE_M,
-                  max_disp: float = MAX_DISP, crop_fraction: float = 0.05) -> dict[str, float]:
-    """Metrics of one [H, W] prediction; NaN where an image has no valid pixel for a metric."""
+                  max_disp: float = MAX_DISP, crop_fraction: float = 0.05,
+                  valid: np.ndarray | None = None) -> dict[str, float]:
+    """Metrics of one [H, W] prediction; NaN where an image has no valid pixel for a metric.
+
+    `valid` is the dataset's own mask (valid_up): disparity then counts 0 <= gt < max_disp
+    inside it instead of 0 < gt < max_disp, and depth only the masked pixels (a valid
+    disparity of 0, sky at infinity, has no depth in metres and stays out of the depth metrics).
+    """
     pred = np.asarray(pred, dtype=np.float64)
     gt = np.asarray(gt, dtype=np.float64)
     if pred.shape != gt.shape or pred.ndim != 2:
         raise ValueError(f"expected two [H, W] arrays of one shape, got {pred.shape} and {gt.shape}")
+    if valid is not None and np.shape(valid) != gt.shape:
+        raise ValueError(f"valid mask {np.shape(valid)} does not match the disparity {gt.shape}")
     out = {}
-    valid = (gt > 0) & (gt < max_disp)
-    err = pred[valid] - gt[valid]
+    if valid is None:
+        disp_valid = (gt > 0) & (gt < max_disp)
+    else:
+        valid = np.asarray(valid, dtype=bool)
+        disp_valid = valid & (gt >= 0) & (gt < max_disp)
+    err = pred[disp_valid] - gt[disp_valid]
     out["disp_mae"] = float(np.abs(err).mean()) if err.size else math.nan
     out["disp_rmse"] = float(np.sqrt((err ** 2).mean())) if err.size else math.nan
 
@@ -63,6 +76,8 @@ def image_metrics(pred: np.ndarray, gt: np.ndarray, baseline: float = DEFAULT_BA
     gt_depth = disparity_to_depth(gt, baseline)[rows]
     pred_depth = disparity_to_depth(pred, baseline)[rows]
     dvalid = gt_depth > 0
+    if valid is not None:
+        dvalid &= valid[rows]
     derr = pred_depth[dvalid] - gt_depth[dvalid]
     out["depth_mae"] = float(np.abs(derr).mean()) if derr.size else math.nan
     out["depth_rmse"] = float(np.sqrt((derr ** 2).mean())) if derr.size else math.nan

@@ -22,7 +22,7 @@ import random
 import signal
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -62,7 +62,8 @@ class TrainConfig:
     lcv_freeze_steps: int | None = None  # instead of epochs, for runs shorter than a few epochs
     batch_size: int = 8
     crop_width: int | None = 256
-    augment: bool = True
+    augment: bool = True  # False: no augmentation at all, whatever `aug` says
+    aug: Augment = field(default_factory=Augment)  # flags --aug-<field>
     workers: int = 2
     seed: int = 1
     bf16: bool = False
@@ -113,7 +114,7 @@ class Trainer:
         self.main = self.rank == 0
         seed_everything(cfg.seed)
 
-        augment = Augment() if cfg.augment else Augment.none()
+        augment = cfg.aug if cfg.augment else Augment.none()
         self.train_set = StereoPairs(cfg.data, cfg.train_split, cfg.preprocess, cfg.height,
                                      cfg.crop_width, augment, cfg.seed, cfg.train_limit)
         sample = StereoPairs(cfg.data, cfg.train_split, cfg.preprocess, cfg.height, limit=1)[0]
@@ -263,12 +264,12 @@ class Trainer:
         self.net.train()
         for g in self.optimizer.param_groups:
             g["lr"] = self.lr_at(epoch)
-        top, bottom, polar, gt = (batch[k].to(self.device, non_blocking=True)
-                                  for k in ("top", "bottom", "polar", "disparity"))
+        top, bottom, polar, gt, valid = (batch[k].to(self.device, non_blocking=True)
+                                         for k in ("top", "bottom", "polar", "disparity", "valid"))
         self.optimizer.zero_grad(set_to_none=True)
         with autocast_context(self.device, self.cfg.bf16):
             preds = self.net(top, bottom, polar)
-        loss = disparity_loss(preds, gt, MAX_DISP)
+        loss = disparity_loss(preds, gt, MAX_DISP, valid=valid)
         loss.backward()
         if not self.lcv_trainable(epoch):
             # Dropping the gradient (rather than toggling requires_grad) keeps DDP's set of
@@ -303,6 +304,8 @@ class Trainer:
             "samples_seen": self.samples_seen,
             "batch_size": c.batch_size * self.world,
             "crop_width": c.crop_width,
+            "augment": dataclasses.asdict(self.train_set.augment),
+            "valid_masks": self.train_set.has_masks,
             "bf16": c.bf16,
             "fixed_shift": c.fixed_shift,
             "lcv_kernel": [float(v) for v in self.model.lcv.weight.detach().flatten()],

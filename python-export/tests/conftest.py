@@ -23,17 +23,29 @@ TAMED_HW = (64, 128)
 # oversubscribed multi-threaded step is several times slower than a single-threaded one.
 torch.set_num_threads(1)
 
-def write_fake_dataset(root: Path, splits: dict[str, int], hw=(64, 128), seed: int = 0) -> Path:
+def fake_valid_mask(hw=(64, 128)) -> np.ndarray:
+    """The valid_up mask `write_fake_dataset(masks=True)` writes: the zero band (sky) counts as
+    valid, every fifth column and the bottom row do not."""
+    h, w = hw
+    valid = np.ones(hw, bool)
+    valid[:, ::5] = False
+    valid[-1] = False
+    return valid
+
+
+def write_fake_dataset(root: Path, splits: dict[str, int], hw=(64, 128), seed: int = 0,
+                       masks: bool = False) -> Path:
     """Paper layout with column-coded images: R = column, G = row, B = noise; disparity from column.
 
-    The codes let tests check that augmentation moves images and disparity together.
+    The codes let tests check that augmentation moves images and disparity together. `masks`
+    adds valid_up (fake_valid_mask).
     """
     rng = np.random.default_rng(seed)
     h, w = hw
     cols = np.arange(w)
     rows = np.arange(h)
     for split, n in splits.items():
-        for d in ("image_up", "image_down", "disp_up"):
+        for d in ("image_up", "image_down", "disp_up") + (("valid_up",) if masks else ()):
             (root / split / d).mkdir(parents=True, exist_ok=True)
         for i in range(n):
             img = np.zeros((h, w, 3), np.uint8)
@@ -46,13 +58,16 @@ def write_fake_dataset(root: Path, splits: dict[str, int], hw=(64, 128), seed: i
             Image.fromarray(img).save(root / split / "image_up" / f"{i}.png")
             Image.fromarray(bottom).save(root / split / "image_down" / f"{i}.png")
             np.save(root / split / "disp_up" / f"{i}.npy", disp)
+            if masks:
+                Image.fromarray(fake_valid_mask(hw).astype(np.uint8) * 255).save(root / split / "valid_up" / f"{i}.png")
     return root
 
 
 @pytest.fixture
 def dataset_factory(tmp_path):
-    """dataset_factory({"train": n, "val": m}) writes a fake dataset and returns its root."""
-    return lambda splits: write_fake_dataset(tmp_path / "data", splits)
+    """dataset_factory({"train": n, "val": m}[, masks=True]) writes a fake dataset, returns its root."""
+    return lambda splits, masks=False: write_fake_dataset(tmp_path / ("masked" if masks else "data"), splits,
+                                                          masks=masks)
 
 
 @pytest.fixture

@@ -4,7 +4,9 @@ import json
 
 import pytest
 
-from sd360_torch.__main__ import build_parser, main
+from sd360_torch.__main__ import _dataclass_from_arguments, build_parser, main
+from sd360_torch.augment import Augment
+from sd360_torch.train import TrainConfig
 from sd360_torch.export import read_metadata
 
 
@@ -15,6 +17,10 @@ def test_help_lists_the_commands(capsys):
     assert all(c in out for c in ("train", "export", "convert", "fixtures", "eval"))
     args = build_parser().parse_args(["train", "--data", "d", "--out", "o", "--bf16", "--no-augment"])
     assert args.bf16 and not args.augment and args.lcv_freeze_epochs == 50 and args.epochs == 500
+    args = build_parser().parse_args(["train", "--data", "d", "--out", "o", "--aug-eraser-prob", "0.3",
+                                      "--no-aug-roll", "--aug-asymmetric-prob", "1"])
+    cfg = _dataclass_from_arguments(TrainConfig, vars(args))
+    assert cfg.aug == Augment(eraser_prob=0.3, roll=False, asymmetric_prob=1.0) and cfg.augment
 
 
 def test_train_export_eval(fake_dataset, tmp_path, capsys):

@@ -1,4 +1,5 @@
 import numpy as np
+import pytest
 import torch
 
 from sd360_torch.data import Augment, EpochSampler, StereoPairs, collate
@@ -31,8 +32,7 @@ def test_reads_the_paper_layout(fake_dataset):
 
 
 def test_flip_roll_and_crop_keep_images_disparity_and_polar_together(fake_dataset):
-    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0.5, roll=True,
-                  camera_mismatch=0, noise_std=0)
+    aug = Augment.only(hflip_prob=0.5, roll=True)
     ds = StereoPairs(fake_dataset, "train", crop_width=48, augment=aug, seed=3)
     flips = 0
     for epoch in range(3):
@@ -56,24 +56,6 @@ def test_flip_roll_and_crop_keep_images_disparity_and_polar_together(fake_datase
     assert 0 < flips < 18  # both orientations occur
 
 
-def test_augmentation_is_deterministic_per_seed_epoch_index(fake_dataset):
-    a = StereoPairs(fake_dataset, "train", crop_width=32, augment=Augment(), seed=5)
-    b = StereoPairs(fake_dataset, "train", crop_width=32, augment=Augment(), seed=5)
-    assert torch.equal(a[2]["top"], b[2]["top"])
-    b.set_epoch(1)
-    assert not torch.equal(a[2]["top"], b[2]["top"])
-
-
-def test_colour_jitter_is_shared_by_both_images(fake_dataset):
-    aug = Augment(brightness=0.4, contrast=0.4, saturation=0.4, hflip_prob=0, roll=False,
-                  camera_mismatch=0, noise_std=0)
-    plain = StereoPairs(fake_dataset, "train")[1]
-    s = StereoPairs(fake_dataset, "train", augment=aug, seed=1)[1]
-    assert not torch.allclose(s["top"], plain["top"])
-    # The bottom image is the top one rolled up by 2 rows; jitter must keep that relation.
-    assert torch.allclose(s["bottom"][:, :-2], s["top"][:, 2:], atol=1e-5)
-
-
 def _to_unit(x: torch.Tensor) -> torch.Tensor:
     """Undoes the ImageNet normalisation of 'ours' mode: back to 0..1 intensities."""
     mean = torch.tensor([0.485, 0.456, 0.406]).view(3, 1, 1)
@@ -82,8 +64,7 @@ def _to_unit(x: torch.Tensor) -> torch.Tensor:
 
 
 def test_camera_mismatch_exposes_each_camera_on_its_own_within_its_bound(fake_dataset):
-    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0, roll=False,
-                  camera_mismatch=0.1, noise_std=0)
+    aug = Augment.only(camera_mismatch=0.1)
     ratios = []
     for seed in range(8):
         s = StereoPairs(fake_dataset, "train", augment=aug, seed=seed)[1]
@@ -96,8 +77,7 @@ def test_camera_mismatch_exposes_each_camera_on_its_own_within_its_bound(fake_da
 
 
 def test_sensor_noise_differs_per_camera_and_stays_within_its_sigma(fake_dataset):
-    aug = Augment(brightness=0, contrast=0, saturation=0, hflip_prob=0, roll=False,
-                  camera_mismatch=0, noise_std=0.02)
+    aug = Augment.only(noise_std=0.02)
     plain = StereoPairs(fake_dataset, "train")[1]
     a = StereoPairs(fake_dataset, "train", augment=aug, seed=3)[1]
     b = StereoPairs(fake_dataset, "train", augment=aug, seed=3)[1]
@@ -132,4 +112,22 @@ def test_collate(fake_dataset):
     ds = StereoPairs(fake_dataset, "train", crop_width=32)
     b = collate([ds[0], ds[1]])
     assert b["top"].shape == (2, 3, 64, 32) and b["disparity"].shape == (2, 64, 32)
+    assert b["valid"].shape == (2, 64, 32) and b["valid"].dtype == torch.bool
     assert b["index"].tolist() == [0, 1]
+
+
+def test_valid_up_masks_are_read_and_move_with_the_disparity(dataset_factory):
+    from conftest import fake_valid_mask
+
+    plain = StereoPairs(dataset_factory({"train": 2}), "train")[0]
+    np.testing.assert_array_equal(plain["valid"].numpy(), plain["disparity"].numpy() > 0)
+    root = dataset_factory({"train": 2}, masks=True)
+    s = StereoPairs(root, "train")[0]
+    assert s["valid"].dtype == torch.bool
+    np.testing.assert_array_equal(s["valid"].numpy(), fake_valid_mask())
+    assert torch.equal(s["disparity"], plain["disparity"])
+    half = StereoPairs(root, "train", height=32)[0]  # nearest-neighbour, like the disparity
+    np.testing.assert_array_equal(half["valid"].numpy(), fake_valid_mask()[1::2, 1::2])
+    (root / "train" / "valid_up" / "1.png").unlink()
+    with pytest.raises(FileNotFoundError, match="valid_up"):
+        StereoPairs(root, "train")

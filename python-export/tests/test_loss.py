@@ -2,7 +2,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from sd360_torch.loss import disparity_loss
+from sd360_torch.loss import disparity_loss, valid_mask
 
 
 def sl1(x):
@@ -43,3 +43,14 @@ def test_invalid_pixels_get_no_gradient_and_all_invalid_is_zero():
     assert loss.item() == 0.0
     loss.backward()
     assert q.grad is not None and float(q.grad.abs().sum()) == 0.0
+
+
+def test_a_validity_mask_admits_zero_disparity_but_never_68_or_more():
+    gt = torch.tensor([[0.0, 10.0, 68.0, 70.0, 30.0, 0.0, -1.0, float("nan")]])
+    mask = torch.tensor([[True, True, True, True, False, False, True, True]])
+    assert valid_mask(gt).tolist() == [[False, True, False, False, True, False, False, False]]
+    assert valid_mask(gt, valid=mask).tolist() == [[True, True, False, False, False, False, False, False]]
+    pred = torch.full_like(gt, 2.0)
+    # Sky (gt 0, valid) and gt 10 count; the masked-out 30 and the 68+ do not.
+    expected = (0.5 + 0.7 + 1.0) * (sl1(2.0) + sl1(-8.0)) / 2
+    assert disparity_loss([pred] * 3, gt, valid=mask).item() == pytest.approx(expected)

@@ -67,3 +67,19 @@ def test_averager_means_per_image_figures_and_skips_nan():
     a.add({"disp_mae": 3.0, "disp_rmse": 4.0, "depth_mae": math.nan, "depth_rmse": math.nan})
     r = a.result()
     assert r["disp_mae"] == 2.0 and r["disp_rmse"] == 3.0 and r["depth_mae"] == 3.0 and r["images"] == 2
+
+
+def test_a_validity_mask_counts_sky_in_disparity_but_not_in_depth():
+    gt = np.array([[0.0, 10.0], [20.0, 0.0], [30.0, 70.0], [5.0, 8.0]])
+    pred = np.array([[1.0, 11.0], [18.0, 3.0], [30.5, 1.0], [6.0, 0.0]])
+    valid = np.array([[True, True], [True, False], [True, True], [False, True]])
+    m = image_metrics(pred, gt, baseline=0.2, valid=valid)
+    # (0,0) sky counts (error 1), (1,1) and (3,0) are masked out, (2,1) is >= 68.
+    errs = [1.0, 1.0, -2.0, 0.5, -8.0]
+    assert m["disp_mae"] == pytest.approx(sum(abs(e) for e in errs) / 5)
+    unmasked = image_metrics(pred, gt, baseline=0.2)
+    masked_depth = image_metrics(pred, np.where(valid, gt, 0.0), baseline=0.2)
+    # Depth: the mask only removes pixels; sky (no depth in metres) stays out.
+    assert m["depth_mae"] == pytest.approx(masked_depth["depth_mae"]) and m["depth_mae"] != unmasked["depth_mae"]
+    # Without a mask file the dataset's mask is gt > 0: the same figures as no mask at all.
+    assert image_metrics(pred, gt, baseline=0.2, valid=gt > 0) == unmasked

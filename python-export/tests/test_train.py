@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 import torch
 
@@ -135,3 +136,31 @@ def test_lcv_freeze_in_steps_and_a_total_step_budget_across_resumptions(data, tm
     again = Trainer(config(data, run, total_steps=3))
     summary = again.fit()
     assert (summary["reason"], summary["steps_this_run"], again.global_step) == ("total_steps", 0, 3)
+
+
+def test_loss_and_validation_use_valid_up_masks_where_the_data_has_them(dataset_factory, tmp_path):
+    from conftest import fake_valid_mask
+    from sd360_torch.data import StereoPairs
+    from sd360_torch.evaluate import evaluate
+    from sd360_torch.loss import disparity_loss
+
+    masked = dataset_factory({"train": 3, "val": 1}, masks=True)
+    t = Trainer(config(masked, tmp_path / "run", val_split=None))
+    b = batch(t)
+    assert not torch.equal(b["valid"], b["disparity"] > 0)
+    with torch.no_grad():
+        preds = t.net.train()(b["top"], b["bottom"], b["polar"])  # train mode: batch statistics only
+    expected = disparity_loss(preds, b["disparity"], valid=b["valid"]).item()
+    assert expected != pytest.approx(disparity_loss(preds, b["disparity"]).item())
+    assert t.train_step(b, 0) == pytest.approx(expected, rel=1e-5)
+    p = t.weights()["provenance"]
+    assert p["valid_masks"] is True and p["augment"]["eraser_prob"] == 0.5  # the default recipe
+
+    class Constant(torch.nn.Module):
+        def forward(self, top, bottom, polar):
+            return torch.full((top.shape[0], *top.shape[2:]), 5.0)
+
+    gt = np.load(masked / "val" / "disp_up" / "0.npy")
+    for root, valid in ((masked, fake_valid_mask()), (dataset_factory({"val": 1}), gt > 0)):
+        m = evaluate(Constant(), StereoPairs(root, "val"), torch.device("cpu"), progress=False)
+        assert m["disp_mae"] == pytest.approx(np.abs(5.0 - gt[valid]).mean(), rel=1e-6)
