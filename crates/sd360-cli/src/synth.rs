@@ -3,7 +3,10 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
-use sd360_synth::{render_dataset, write_preview, PairStatus, Split, SynthConfig};
+use sd360_synth::texture_library::DEFAULT_TEXTURE_SIZE;
+use sd360_synth::{
+    render_dataset, write_preview, PairStatus, Photographic, Split, SynthConfig, TextureLibrary,
+};
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -28,11 +31,18 @@ impl From<SplitArg> for Split {
 ///
 /// Writes <OUT>/<SPLIT>/image_up/<n>.png, image_down/<n>.png, disp_up/<n>.npy (float32 degrees),
 /// depth_up/<n>.npy (float32 metres), 0 = invalid, and meta.json. Pair n depends only on the seed,
-/// the split and n: running again skips complete pairs, a larger --count adds pairs.
+/// the split, n and the textures given: running again skips complete pairs, a larger --count adds
+/// pairs.
+///
+/// Without --textures the rooms are procedural; with it they are photographic: photographs on
+/// walls, floors and furniture, pictures on posters and in windows, gloss and reflections, clutter
+/// in a share of the scenes, consumer-camera optics, tone curves and JPEG, small rig errors
+/// (scripts/assets.sh installs the texture packages the default model was trained on).
 #[derive(Debug, Args)]
 #[command(
     after_help = "Examples:\n  sd360 synth --out data/synth --count 20 --preview synth.png\n  \
-sd360 synth --out data/synth --count 200 --split val --seed 7 --height 256"
+sd360 synth --out data/synth --count 200 --split val --seed 7 --height 256\n  \
+sd360 synth --out data/photo --count 20 --textures .cache/assets/train --pictures .cache/assets/pictures"
 )]
 pub struct SynthArgs {
     /// Dataset folder; the split's pairs go into <OUT>/<SPLIT>/.
@@ -63,6 +73,16 @@ pub struct SynthArgs {
     /// differences).
     #[arg(long)]
     pub no_camera_effects: bool,
+    /// Photographic style: folders, archives (.zip, .pk3, .jar, .sh3f) or files of surface
+    /// textures (PNG, JPEG, TGA, WebP); may be given several times.
+    #[arg(long, value_name = "PATH")]
+    pub textures: Vec<PathBuf>,
+    /// Images for posters, pictures, rugs and views through windows (default: the textures).
+    #[arg(long, value_name = "PATH", requires = "textures")]
+    pub pictures: Vec<PathBuf>,
+    /// Longest side textures are kept at, pixels (larger images are shrunk when loaded).
+    #[arg(long, default_value_t = DEFAULT_TEXTURE_SIZE, requires = "textures")]
+    pub texture_size: u32,
     /// Also write a contact sheet (PNG) of the first pairs: top | bottom | depth.
     #[arg(long)]
     pub preview: Option<PathBuf>,
@@ -72,8 +92,30 @@ pub struct SynthArgs {
 }
 
 impl SynthArgs {
-    pub fn config(&self) -> SynthConfig {
-        SynthConfig {
+    /// The settings, with the photographs loaded (reported on stderr).
+    pub fn config(&self) -> Result<SynthConfig> {
+        let photo = if self.textures.is_empty() {
+            None
+        } else {
+            let load = |paths: &[PathBuf], what: &str| -> Result<TextureLibrary> {
+                let lib = TextureLibrary::load(paths, self.texture_size)
+                    .with_context(|| format!("loading the {what}"))?;
+                eprintln!(
+                    "sd360 synth: {} {what} ({} images skipped: too small or unreadable)",
+                    lib.len(),
+                    lib.skipped.len()
+                );
+                Ok(lib)
+            };
+            let textures = load(&self.textures, "textures")?;
+            let pictures = if self.pictures.is_empty() {
+                None
+            } else {
+                Some(load(&self.pictures, "pictures")?)
+            };
+            Some(Photographic::new(textures, pictures))
+        };
+        Ok(SynthConfig {
             height: self.height,
             baseline: self.baseline,
             seed: self.seed,
@@ -81,13 +123,12 @@ impl SynthArgs {
             samples: self.samples,
             max_yaw_deg: self.max_yaw,
             camera_effects: !self.no_camera_effects,
-        }
+            photo,
+        })
     }
 }
 
 pub fn run(args: &SynthArgs) -> Result<()> {
-    let cfg = args.config();
-    cfg.validate()?;
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
@@ -99,6 +140,8 @@ pub fn run(args: &SynthArgs) -> Result<()> {
             bail!("--preview-pairs must be at least 1");
         }
     }
+    let cfg = args.config()?;
+    cfg.validate()?;
     let split_dir = args.out.join(cfg.split.name());
     let bar = ProgressBar::new(args.count).with_style(
         ProgressStyle::with_template(

@@ -2,6 +2,7 @@
 //! sensor noise. The two cameras of a real rig never agree exactly; by default they do not here
 //! either, so the network learns to match through such differences.
 
+use crate::consumer::{apply_optics, compress, tone, Consumer};
 use crate::rng::{chance, normal, uniform, SceneRng};
 use crate::textures::linear_to_srgb;
 use glam::Vec3;
@@ -83,15 +84,20 @@ pub fn auto_exposure(linear: &[Vec3], key: f32) -> f32 {
 }
 
 /// Develops one camera's image to interleaved RGB8. `width` is needed for the blur, which wraps
-/// around in longitude like the image itself.
+/// around in longitude like the image itself. A consumer camera's optics act on the light first,
+/// its tone curve after the sensor's, its JPEG last.
 pub fn develop(
     linear: &mut [Vec3],
     width: usize,
     exposure: f32,
     dev: Development,
     look: &Look,
+    consumer: Option<&Consumer>,
     rng: &mut SceneRng,
 ) -> Vec<u8> {
+    if let Some(c) = consumer {
+        apply_optics(linear, width, c);
+    }
     if look.blur > 0.0 {
         blur(linear, width, look.blur);
     }
@@ -105,13 +111,19 @@ pub fn develop(
             // Extended Reinhard: roughly linear in the shadows, white at `white`.
             let t = v * (1.0 + v / w2) / (1.0 + v);
             let mut s = linear_to_srgb(t);
+            if let Some(c) = consumer {
+                s = tone(s, c);
+            }
             if look.noise > 0.0 {
                 s += look.noise * fast_normal(rng);
             }
             out.push((s.clamp(0.0, 1.0) * 255.0 + 0.5) as u8);
         }
     }
-    out
+    match consumer {
+        Some(c) => compress(out, width, linear.len() / width, c),
+        None => out,
+    }
 }
 
 /// Approximately normal noise from one draw (Irwin-Hall of four 16-bit uniforms).
@@ -192,8 +204,8 @@ mod tests {
         let mut y = x.clone();
         let mut rng = stream(1, 3);
         assert_eq!(
-            develop(&mut x, 8, 1.0, dev, &a, &mut rng),
-            develop(&mut y, 8, 1.0, dev, &b, &mut rng)
+            develop(&mut x, 8, 1.0, dev, &a, None, &mut rng),
+            develop(&mut y, 8, 1.0, dev, &b, None, &mut rng)
         );
     }
 }

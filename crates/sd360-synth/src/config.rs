@@ -1,12 +1,15 @@
 //! What a dataset is rendered with, and the checks on it.
 
 use crate::error::SynthError;
+use crate::photo::Photographic;
 use std::fmt;
 use std::str::FromStr;
 
 /// Bump whenever a change makes the same seed render different pixels: `meta.json` records it, and
 /// resuming a dataset rendered by another version is refused rather than mixing two renderers.
 pub const RENDERER_VERSION: u32 = 1;
+/// The same for what the photographic style adds (textures, clutter, consumer cameras).
+pub const PHOTOGRAPHIC_VERSION: u32 = 1;
 
 /// Smallest image height accepted; below it rooms are a few pixels wide.
 pub const MIN_HEIGHT: usize = 16;
@@ -76,8 +79,12 @@ pub struct SynthConfig {
     /// decides at which longitudes walls and corners can appear; 180 allows any.
     pub max_yaw_deg: f64,
     /// Differences between the two cameras as real rigs have them: exposure, white balance, blur
-    /// and sensor noise. Off gives photometrically identical cameras (for testing).
+    /// and sensor noise; in the photographic style also each camera's lens optics, tone curve and
+    /// JPEG, and small rig errors. Off gives identical, perfectly aligned cameras (for testing).
     pub camera_effects: bool,
+    /// The photographic style (photographs on surfaces, gloss, clutter, consumer cameras, rig
+    /// errors); `None` renders the procedural rooms exactly as renderer version 1 did.
+    pub photo: Option<Photographic>,
 }
 
 impl Default for SynthConfig {
@@ -90,6 +97,7 @@ impl Default for SynthConfig {
             samples: 2,
             max_yaw_deg: 180.0,
             camera_effects: true,
+            photo: None,
         }
     }
 }

@@ -5,7 +5,7 @@
 //! Every file is written atomically, so a pair whose four files exist is complete: rendering again
 //! into the same folder skips those and renders the rest, and a larger count adds pairs.
 
-use crate::config::{SynthConfig, RENDERER_VERSION};
+use crate::config::{SynthConfig, PHOTOGRAPHIC_VERSION, RENDERER_VERSION};
 use crate::error::{Result, SynthError};
 use crate::render::{render_pair, RenderedPair};
 use rayon::prelude::*;
@@ -86,7 +86,7 @@ pub fn write_pair(paths: &PairPaths, pair: &RenderedPair) -> Result<()> {
 
 /// The settings that decide the pixels, as recorded in `meta.json`.
 fn settings(cfg: &SynthConfig) -> Vec<(&'static str, Value)> {
-    vec![
+    let mut v = vec![
         ("renderer_version", json!(RENDERER_VERSION)),
         ("split", json!(cfg.split.name())),
         ("height", json!(cfg.height)),
@@ -96,7 +96,22 @@ fn settings(cfg: &SynthConfig) -> Vec<(&'static str, Value)> {
         ("samples", json!(cfg.samples)),
         ("max_yaw_deg", json!(cfg.max_yaw_deg)),
         ("camera_effects", json!(cfg.camera_effects)),
-    ]
+    ];
+    // Only photographic splits carry these, so procedural splits rendered before the style
+    // existed still resume.
+    if let Some(p) = &cfg.photo {
+        v.extend([
+            ("style", json!("photographic")),
+            ("photographic_version", json!(PHOTOGRAPHIC_VERSION)),
+            ("textures", json!(p.surface_count())),
+            ("pictures", json!(p.picture_count())),
+            (
+                "texture_digest",
+                json!(format!("{:016x}", p.library.digest)),
+            ),
+        ]);
+    }
+    v
 }
 
 fn meta_json(cfg: &SynthConfig, count: u64) -> Value {
@@ -148,6 +163,16 @@ pub fn check_meta(split_dir: &Path, cfg: &SynthConfig) -> Result<Option<u64>> {
                 field: field.to_string(),
                 existing: have.to_string(),
                 requested: want.to_string(),
+            });
+        }
+    }
+    if cfg.photo.is_none() {
+        if let Some(style) = meta.get("style") {
+            return Err(SynthError::Mismatch {
+                path,
+                field: "style".into(),
+                existing: style.to_string(),
+                requested: "\"procedural\"".into(),
             });
         }
     }

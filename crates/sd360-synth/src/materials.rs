@@ -2,7 +2,7 @@
 //! on these renders is used on real rooms it has never seen, so no single look may dominate.
 
 use crate::rng::{chance, log_uniform, uniform, weighted, SceneRng};
-use crate::textures::{hsv, Material, Pattern};
+use crate::textures::{hsv, Material, Pattern, Role};
 use glam::{DVec2, Vec3};
 use rand::Rng;
 
@@ -54,7 +54,16 @@ fn base(pattern: Pattern, a: Vec3, b: Vec3, rng: &mut SceneRng) -> Material {
         emission: 0.0,
         rot: (angle.cos(), angle.sin()),
         seed: rng.random(),
+        role: Role::Other,
+        gloss: 0.0,
+        shininess: 1.0,
     }
+}
+
+/// Tags a material with its role; draws nothing, so the procedural scenes stay as they were.
+fn with_role(mut m: Material, role: Role) -> Material {
+    m.role = role;
+    m
 }
 
 fn noise(rng: &mut SceneRng, scale: (f64, f64), solid: bool) -> Pattern {
@@ -95,6 +104,10 @@ fn wood(rng: &mut SceneRng) -> (Pattern, Vec3, Vec3) {
 }
 
 pub fn wall(rng: &mut SceneRng) -> Material {
+    with_role(wall_pattern(rng), Role::Wall)
+}
+
+fn wall_pattern(rng: &mut SceneRng) -> Material {
     let paint = colour(rng, (0.0, 1.0), (0.0, 0.35), (0.45, 0.95));
     match weighted(rng, &[0.2, 0.22, 0.12, 0.14, 0.1, 0.1, 0.08]) {
         0 => {
@@ -174,6 +187,10 @@ pub fn wall(rng: &mut SceneRng) -> Material {
 }
 
 pub fn floor(rng: &mut SceneRng) -> Material {
+    with_role(floor_pattern(rng), Role::Floor)
+}
+
+fn floor_pattern(rng: &mut SceneRng) -> Material {
     match weighted(rng, &[0.35, 0.25, 0.15, 0.1, 0.1, 0.05]) {
         0 => {
             let (p, a, b) = wood(rng);
@@ -231,6 +248,10 @@ pub fn floor(rng: &mut SceneRng) -> Material {
 }
 
 pub fn ceiling(rng: &mut SceneRng) -> Material {
+    with_role(ceiling_pattern(rng), Role::Ceiling)
+}
+
+fn ceiling_pattern(rng: &mut SceneRng) -> Material {
     let white = colour(rng, (0.0, 1.0), (0.0, 0.12), (0.7, 0.97));
     match weighted(rng, &[0.55, 0.25, 0.2]) {
         0 => base(Pattern::Plain, white, white, rng),
@@ -258,6 +279,10 @@ pub fn ceiling(rng: &mut SceneRng) -> Material {
 
 /// Furniture surfaces: the widest mix, including flat colour.
 pub fn furniture(rng: &mut SceneRng, solid: bool) -> Material {
+    with_role(furniture_pattern(rng, solid), Role::Furniture)
+}
+
+fn furniture_pattern(rng: &mut SceneRng, solid: bool) -> Material {
     let a = any_colour(rng, (0.08, 0.9));
     match weighted(rng, &[0.25, 0.2, 0.2, 0.15, 0.1, 0.1]) {
         0 => base(Pattern::Plain, a, a, rng),
@@ -309,6 +334,10 @@ pub fn furniture(rng: &mut SceneRng, solid: bool) -> Material {
 
 /// A poster or picture of the given size (metres).
 pub fn poster(rng: &mut SceneRng, size: DVec2) -> Material {
+    with_role(poster_pattern(rng, size), Role::Poster)
+}
+
+fn poster_pattern(rng: &mut SceneRng, size: DVec2) -> Material {
     let a = any_colour(rng, (0.1, 0.95));
     let b = any_colour(rng, (0.1, 0.95));
     let mut m = base(Pattern::Poster { size }, a, b, rng);
@@ -318,6 +347,10 @@ pub fn poster(rng: &mut SceneRng, size: DVec2) -> Material {
 
 /// Printed or written text: paper, whiteboards, book spines, signs.
 pub fn text(rng: &mut SceneRng) -> Material {
+    with_role(text_pattern(rng), Role::Text)
+}
+
+fn text_pattern(rng: &mut SceneRng) -> Material {
     let paper = colour(rng, (0.0, 1.0), (0.0, 0.3), (0.6, 0.97));
     let ink = if chance(rng, 0.7) {
         colour(rng, (0.0, 1.0), (0.0, 0.3), (0.02, 0.25))
@@ -340,6 +373,10 @@ pub fn text(rng: &mut SceneRng) -> Material {
 
 /// A bright window: sky-like noise, emitting.
 pub fn window(rng: &mut SceneRng) -> Material {
+    with_role(window_pattern(rng), Role::Window)
+}
+
+fn window_pattern(rng: &mut SceneRng) -> Material {
     let sky = colour(rng, (0.5, 0.65), (0.05, 0.5), (0.75, 1.0));
     let cloud = colour(rng, (0.0, 1.0), (0.0, 0.05), (0.85, 1.0));
     let mut m = base(noise(rng, (0.2, 1.5), false), sky, cloud, rng);
@@ -350,6 +387,10 @@ pub fn window(rng: &mut SceneRng) -> Material {
 
 /// A glowing lamp shade or fixture diffuser.
 pub fn lamp(rng: &mut SceneRng) -> Material {
+    with_role(lamp_pattern(rng), Role::Lamp)
+}
+
+fn lamp_pattern(rng: &mut SceneRng) -> Material {
     let c = colour(rng, (0.05, 0.15), (0.0, 0.4), (0.85, 1.0));
     let mut m = base(Pattern::Plain, c, c, rng);
     m.emission = uniform(rng, 1.5, 5.0) as f32;
@@ -359,6 +400,10 @@ pub fn lamp(rng: &mut SceneRng) -> Material {
 
 /// Foliage of a plant.
 pub fn foliage(rng: &mut SceneRng) -> Material {
+    with_role(foliage_pattern(rng), Role::Foliage)
+}
+
+fn foliage_pattern(rng: &mut SceneRng) -> Material {
     let a = colour(rng, (0.2, 0.4), (0.4, 0.9), (0.15, 0.6));
     let b = a * uniform(rng, 0.3, 0.6) as f32;
     base(noise(rng, (0.01, 0.08), true), a, b, rng)

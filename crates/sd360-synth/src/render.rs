@@ -3,20 +3,28 @@
 
 use crate::bins::DirBins;
 use crate::camera::{auto_exposure, develop, random_development, random_looks};
+use crate::clutter::CLUTTER_SHARE;
 use crate::config::SynthConfig;
+use crate::consumer::random_consumer;
 use crate::primitives::Ray;
 use crate::rig::Rig;
+use crate::rng::{chance, uniform};
 use crate::rng::{pair_seed, stream};
 use crate::scene::{Hit, Scene, LIGHT_CENTRE};
 use crate::shading::{shade, LightBins};
 use crate::world::generate;
-use glam::{DVec3, Vec3};
+use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 use sd360_core::geometry::{theta_of, Equirect};
 use std::f64::consts::PI;
 
 /// Pixels per side of a direction cell of the camera bins (rays of one pixel never straddle cells).
 const CELL_PIXELS: usize = 8;
+/// Share of photographic pairs whose bottom camera is slightly off the ideal rig.
+const MISALIGNED_SHARE: f64 = 0.25;
+/// Largest rig error drawn: tilt and turn of the bottom camera, degrees (real rigs on a bar).
+const MAX_TILT_DEG: f64 = 0.5;
+const MAX_TURN_DEG: f64 = 2.0;
 
 /// One rendered pair, all row-major `H x W`.
 #[derive(Debug, Clone, PartialEq)]
@@ -37,7 +45,23 @@ pub struct RenderedPair {
 /// The scene and rig of pair `index`, as [`render_pair`] renders them.
 pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
     let seed = pair_seed(cfg.seed, cfg.split.salt(), index);
-    generate(seed, cfg.baseline, cfg.max_yaw_deg.to_radians())
+    let (mut scene, mut rig) = generate(seed, cfg.baseline, cfg.max_yaw_deg.to_radians());
+    if let Some(photo) = &cfg.photo {
+        // Streams of their own: the procedural scene above is drawn exactly as before.
+        crate::photo::apply(&mut scene, photo, &mut stream(seed, 8));
+        let mut rng = stream(seed, 9);
+        if chance(&mut rng, CLUTTER_SHARE) {
+            crate::clutter::add(&mut scene, &rig, photo, &mut stream(seed, 10));
+        }
+        if cfg.camera_effects && chance(&mut rng, MISALIGNED_SHARE) {
+            rig.bottom_rotation = Some(Rig::misalignment(
+                uniform(&mut rng, 0.0, MAX_TILT_DEG).to_radians(),
+                uniform(&mut rng, -PI, PI),
+                uniform(&mut rng, -MAX_TURN_DEG, MAX_TURN_DEG).to_radians(),
+            ));
+        }
+    }
+    (scene, rig)
 }
 
 /// Renders pair `index` of the configured split. Panics on an invalid config (call
@@ -103,7 +127,10 @@ impl AngleTable {
 /// What one camera needs to cast rays.
 struct Camera<'a> {
     origin: DVec3,
+    /// Lat-lon bins aligned with the pixels, or cube bins in the world frame for a camera turned
+    /// off the rig (its pixels' rays no longer follow the lat-lon cells).
     bins: DirBins,
+    rotation: Option<DMat3>,
     rig: &'a Rig,
     scene: &'a Scene,
     lights: &'a LightBins,
@@ -124,10 +151,17 @@ impl Camera<'_> {
         light_point: usize,
     ) -> (Vec3, Option<Hit>) {
         let (h, w) = (self.eq.height, self.eq.width);
-        let cell = self
-            .bins
-            .cell(row * self.bin_rows / h, col * 2 * self.bin_rows / w);
-        let dir = self.rig.to_world(dir);
+        let (dir, cell) = match self.rotation {
+            None => (
+                self.rig.to_world(dir),
+                self.bins
+                    .cell(row * self.bin_rows / h, col * 2 * self.bin_rows / w),
+            ),
+            Some(r) => {
+                let d = self.rig.to_world(r * dir);
+                (d, self.bins.lookup(d))
+            }
+        };
         let ray = Ray {
             origin: self.origin,
             dir,
@@ -139,7 +173,7 @@ impl Camera<'_> {
                 let cos = hit.normal.dot(dir).abs().max(0.2);
                 let footprint = hit.t * (PI / h as f64) / cos;
                 (
-                    shade(self.scene, self.lights, &hit, light_point, footprint),
+                    shade(self.scene, self.lights, &hit, light_point, footprint, dir),
                     Some(hit),
                 )
             }
@@ -220,17 +254,22 @@ pub fn render_scene(scene: &Scene, rig: &Rig, cfg: &SynthConfig, seed: u64) -> R
     let bounds = scene.bounds();
     let light_bins = LightBins::build(scene);
     let bin_rows = (h / CELL_PIXELS).max(1);
-    let camera = |origin: DVec3| Camera {
+    let camera = |origin: DVec3, rotation: Option<DMat3>| Camera {
         origin,
-        bins: DirBins::build(origin, rig.yaw, &bounds, bin_rows, 2 * bin_rows),
+        bins: match rotation {
+            None => DirBins::build(origin, rig.yaw, &bounds, bin_rows, 2 * bin_rows),
+            Some(_) => DirBins::build_cube(origin, &bounds, bin_rows),
+        },
+        rotation,
         bin_rows,
         rig,
         scene,
         lights: &light_bins,
         eq,
     };
-    let (mut top_linear, top_hits) = render_camera(&camera(rig.top()), cfg.samples);
-    let (mut bottom_linear, _) = render_camera(&camera(rig.bottom), cfg.samples);
+    let (mut top_linear, top_hits) = render_camera(&camera(rig.top(), None), cfg.samples);
+    let (mut bottom_linear, _) =
+        render_camera(&camera(rig.bottom, rig.bottom_rotation), cfg.samples);
 
     // Ground truth from the pixel-centre rays of the top camera: both polar angles from the
     // actual point (the rig's yaw about z leaves polar angles unchanged).
@@ -249,6 +288,18 @@ pub fn render_scene(scene: &Scene, rig: &Rig, cfg: &SynthConfig, seed: u64) -> R
     let mut rng = stream(seed, 2);
     let dev = random_development(&mut rng);
     let (top_look, bottom_look) = random_looks(&mut rng, cfg.camera_effects);
+    // Consumer cameras in the photographic style, each its own (a stream of their own, so the
+    // procedural style's noise is drawn as before).
+    let (top_consumer, bottom_consumer) = match &cfg.photo {
+        Some(_) if cfg.camera_effects => {
+            let mut rng = stream(seed, 12);
+            (
+                Some(random_consumer(&mut rng)),
+                Some(random_consumer(&mut rng)),
+            )
+        }
+        _ => (None, None),
+    };
     // One exposure for both, from the top image, as a rig with synchronised auto-exposure.
     let exposure = auto_exposure(&top_linear, dev.key);
     let top = develop(
@@ -257,6 +308,7 @@ pub fn render_scene(scene: &Scene, rig: &Rig, cfg: &SynthConfig, seed: u64) -> R
         exposure,
         dev,
         &top_look,
+        top_consumer.as_ref(),
         &mut stream(seed, 3),
     );
     let bottom = develop(
@@ -265,6 +317,7 @@ pub fn render_scene(scene: &Scene, rig: &Rig, cfg: &SynthConfig, seed: u64) -> R
         exposure,
         dev,
         &bottom_look,
+        bottom_consumer.as_ref(),
         &mut stream(seed, 4),
     );
     RenderedPair {

@@ -5,7 +5,7 @@
 use crate::primitives::Shape;
 use crate::rng::{uniform, SceneRng};
 use crate::shell::{Shell, SpaceKind};
-use glam::DVec3;
+use glam::{DMat3, DVec3};
 
 /// Closest any surface may come to a camera centre or to the pole between them, metres. Real rigs
 /// have a body; a surface closer than this would fill half the sphere.
@@ -17,6 +17,9 @@ pub struct Rig {
     pub baseline: f64,
     /// Rotation of both camera frames about +z, radians.
     pub yaw: f64,
+    /// A rig error: the bottom camera's frame turned by this rotation (of camera-frame rays)
+    /// away from the ideal one. The ground truth stays that of the ideal rig.
+    pub bottom_rotation: Option<DMat3>,
 }
 
 impl Rig {
@@ -36,6 +39,13 @@ impl Rig {
     pub fn to_camera(&self, d: DVec3) -> DVec3 {
         let (c, s) = (self.yaw.cos(), self.yaw.sin());
         DVec3::new(c * d.x + s * d.y, -s * d.x + c * d.y, d.z)
+    }
+
+    /// A misalignment of the bottom camera: a tilt of `tilt` radians about the horizontal axis
+    /// at longitude `axis_lon`, after a turn of `yaw` radians about the vertical.
+    pub fn misalignment(tilt: f64, axis_lon: f64, yaw: f64) -> DMat3 {
+        let axis = DVec3::new(axis_lon.cos(), -axis_lon.sin(), 0.0);
+        DMat3::from_axis_angle(axis, tilt) * DMat3::from_rotation_z(yaw)
     }
 
     /// Whether a shape keeps at least `margin` from the cameras and the pole joining them.
@@ -77,5 +87,6 @@ pub fn place_rig(
         bottom: DVec3::new(x, y, floor + z),
         baseline,
         yaw,
+        bottom_rotation: None,
     }
 }

@@ -3,8 +3,10 @@
 
 use crate::primitives::{Ray, Shape};
 use crate::shell::Shell;
-use crate::textures::Material;
+use crate::texture_library::TextureLibrary;
+use crate::textures::{Material, Pattern};
 use glam::{DVec2, DVec3, Vec3};
+use std::sync::Arc;
 
 #[derive(Debug, Clone, Copy)]
 pub struct Object {
@@ -46,6 +48,8 @@ pub struct Scene {
     pub lights: Vec<Light>,
     /// Light that arrives from everywhere (inter-reflections, not traced), linear RGB.
     pub ambient: Vec3,
+    /// Photographs that [`Pattern::Image`] materials index; `None` in procedural scenes.
+    pub textures: Option<Arc<TextureLibrary>>,
 }
 
 /// The nearest surface along a ray.
@@ -65,6 +69,28 @@ pub struct Hit {
 pub const SHELL_SURFACE: u32 = 1 << 31;
 
 impl Scene {
+    /// Albedo of material `m` at a hit, for a pixel footprint of `footprint` metres: photographs
+    /// looked up in the scene's library, everything else procedural.
+    pub fn albedo(&self, m: &Material, hit: &Hit, footprint: f64) -> Vec3 {
+        if let (
+            Pattern::Image {
+                texture,
+                tile,
+                offset,
+                wrap,
+            },
+            Some(lib),
+        ) = (m.pattern, &self.textures)
+        {
+            let (c, s) = m.rot;
+            let uv = DVec2::new(c * hit.uv.x - s * hit.uv.y, s * hit.uv.x + c * hit.uv.y);
+            let st = (uv - offset) / tile;
+            let f = footprint / tile.min_element();
+            return lib.textures[texture as usize].sample(st, f, wrap) * m.a;
+        }
+        m.albedo(hit.uv, hit.point, footprint)
+    }
+
     /// Bounding spheres of the objects, several per object, tagged with the object's index, for
     /// [`crate::bins::DirBins`].
     pub fn bounds(&self) -> Vec<(DVec3, f64, u32)> {

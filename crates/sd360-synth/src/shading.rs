@@ -1,8 +1,13 @@
-//! Lambertian shading: ambient plus the lights, with shadows traced from each light sample point.
+//! Shading: Lambertian ambient plus the lights, with shadows traced from each light sample point;
+//! on glossy materials a Blinn-Phong highlight and, from [`MIRROR_GLOSS`], one traced mirror
+//! bounce weighted by Schlick's Fresnel term. Both move with the viewpoint, so the top and the
+//! bottom camera see them in different places, as they see real floors, screens and glass.
 
 use crate::bins::DirBins;
+use crate::primitives::Ray;
 use crate::scene::{Hit, Scene, LIGHT_CENTRE};
-use glam::Vec3;
+use crate::textures::MIRROR_GLOSS;
+use glam::{DVec3, Vec3};
 
 /// Cube-map cells per face side around each light.
 const LIGHT_BIN_CELLS: usize = 16;
@@ -19,6 +24,8 @@ const SHARED_BINS_SPREAD: f64 = 0.1;
 pub struct LightBins {
     /// Per light: one set shared by all points, or one per [`crate::scene::Light::sample_point`].
     bins: Vec<Vec<DirBins>>,
+    /// Every object: mirror rays start anywhere, so no direction bins serve them.
+    all: Vec<u32>,
 }
 
 impl LightBins {
@@ -47,7 +54,10 @@ impl LightBins {
                 }
             })
             .collect();
-        LightBins { bins }
+        LightBins {
+            bins,
+            all: (0..scene.objects.len() as u32).collect(),
+        }
     }
 
     #[inline]
@@ -61,24 +71,41 @@ impl LightBins {
     }
 }
 
-/// Radiance leaving `hit` toward the camera, linear RGB. `light_point` picks each light's sample
-/// point ([`crate::scene::Light::sample_point`]); `footprint` is the pixel's size on the surface,
-/// metres.
+/// Radiance leaving `hit` toward the camera along unit `view` (the ray that found it), linear RGB.
+/// `light_point` picks each light's sample point ([`crate::scene::Light::sample_point`]);
+/// `footprint` is the pixel's size on the surface, metres.
 pub fn shade(
     scene: &Scene,
     bins: &LightBins,
     hit: &Hit,
     light_point: usize,
     footprint: f64,
+    view: DVec3,
+) -> Vec3 {
+    shade_bounce(scene, bins, hit, light_point, footprint, view, true)
+}
+
+fn shade_bounce(
+    scene: &Scene,
+    bins: &LightBins,
+    hit: &Hit,
+    light_point: usize,
+    footprint: f64,
+    view: DVec3,
+    mirror: bool,
 ) -> Vec3 {
     let m = &scene.materials[hit.material as usize];
-    let albedo = m.albedo(hit.uv, hit.point, footprint);
+    let albedo = scene.albedo(m, hit, footprint);
     if m.emission > 0.0 {
         // Emitters (windows, shades) are far brighter than anything they would receive.
         return albedo * (m.emission + 0.2);
     }
     let n = hit.normal;
+    let glossy = m.gloss > 0.0;
+    // Blinn-Phong normalised so a sharper highlight is brighter, not darker.
+    let spec_norm = (m.shininess + 8.0) / (8.0 * std::f32::consts::PI);
     let mut irradiance = scene.ambient * (0.8 + 0.2 * n.z as f32);
+    let mut highlight = Vec3::ZERO;
     for (i, light) in scene.lights.iter().enumerate() {
         let point = light.sample_point(light_point);
         let to_light = point - hit.point;
@@ -93,7 +120,30 @@ pub fn shade(
             continue;
         }
         // A light is a small disc, not a point: do not let irradiance blow up right next to it.
-        irradiance += light.intensity * (cos / dist2.max(0.04)) as f32;
+        let e = light.intensity * (cos / dist2.max(0.04)) as f32;
+        irradiance += e;
+        if glossy {
+            let h = (l - view).normalize_or_zero();
+            highlight += e * (n.dot(h).max(0.0) as f32).powf(m.shininess) * spec_norm;
+        }
     }
-    albedo * irradiance
+    if !glossy {
+        return albedo * irradiance;
+    }
+    let cos_v = (-view.dot(n)).clamp(0.0, 1.0) as f32;
+    let fresnel = m.gloss + (1.0 - m.gloss) * (1.0 - cos_v).powi(5);
+    let mut out = albedo * irradiance * (1.0 - fresnel) + highlight * m.gloss;
+    if mirror && m.gloss >= MIRROR_GLOSS {
+        let r = view - n * (2.0 * view.dot(n));
+        let ray = Ray {
+            origin: hit.point + n * 1e-6,
+            dir: r,
+        };
+        if let Some(h2) = scene.trace_with(&ray, &bins.all) {
+            // The reflected surface is seen from farther away: its footprint grows with the path.
+            let f2 = footprint * (1.0 + h2.t / hit.t.max(1e-3));
+            out += shade_bounce(scene, bins, &h2, light_point, f2, r, false) * fresnel;
+        }
+    }
+    out
 }

@@ -41,6 +41,31 @@ pub enum Pattern {
     Marble { scale: f64 },
     /// Scattered dots on a background (terrazzo, speckled paint).
     Speckle { cell: f64, radius: f64 },
+    /// A photograph from the scene's [`crate::texture_library::TextureLibrary`], `tile` metres per
+    /// repeat, tinted by `a` (the texture's mean times the tint is stored in `b` for lookups that
+    /// cannot reach the library). `wrap`: repeated (surfaces) or shown once (posters, window views),
+    /// with `offset` the surface coordinates of its lower left corner.
+    Image {
+        texture: u32,
+        tile: DVec2,
+        offset: DVec2,
+        wrap: bool,
+    },
+}
+
+/// What a material is used for in a room; the photographic pass picks textures by it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Wall,
+    Floor,
+    Ceiling,
+    Furniture,
+    Poster,
+    Text,
+    Window,
+    Lamp,
+    Foliage,
+    Other,
 }
 
 /// A Lambertian material: albedo from a pattern, optional emission (windows, lamp shades).
@@ -59,7 +84,18 @@ pub struct Material {
     /// In-plane rotation of the pattern (cos, sin).
     pub rot: (f64, f64),
     pub seed: u32,
+    pub role: Role,
+    /// Specular reflectance at normal incidence (0 = matte): a glossy highlight of the lights
+    /// and, above [`MIRROR_GLOSS`], a blurred-free mirror image of the room. Both depend on where
+    /// the camera is, so the two cameras see them at different places, as on real floors and
+    /// screens.
+    pub gloss: f32,
+    /// Blinn-Phong exponent of the highlight.
+    pub shininess: f32,
 }
+
+/// Gloss from which a surface also reflects the room (one traced bounce).
+pub const MIRROR_GLOSS: f32 = 0.08;
 
 impl Material {
     pub fn plain(a: Vec3, seed: u32) -> Self {
@@ -71,6 +107,9 @@ impl Material {
             emission: 0.0,
             rot: (1.0, 0.0),
             seed,
+            role: Role::Other,
+            gloss: 0.0,
+            shininess: 1.0,
         }
     }
 
@@ -131,6 +170,7 @@ impl Material {
                 let vein = (1.0 - v).powf(6.0) * band_weight(scale * 0.3, f);
                 mix(self.a, self.b, vein.clamp(0.0, 1.0))
             }
+            Pattern::Image { .. } => self.b,
             Pattern::Speckle { cell, radius } => {
                 let g = uv / cell;
                 let (ix, iy) = (g.x.floor() as i32, g.y.floor() as i32);
@@ -389,6 +429,9 @@ mod tests {
                 emission: 0.0,
                 rot: (1.0, 0.0),
                 seed: 9,
+                role: Role::Other,
+                gloss: 0.0,
+                shininess: 1.0,
             };
             let (lo, hi) = sample_all(&m, 1e-4);
             assert!(hi - lo > 0.2, "{p:?} too flat when sharp: {lo}..{hi}");

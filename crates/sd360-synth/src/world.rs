@@ -45,6 +45,7 @@ pub fn generate(pair_seed: u64, baseline: f64, max_yaw: f64) -> (Scene, Rig) {
             materials,
             lights,
             ambient,
+            textures: None,
         },
         rig,
     )

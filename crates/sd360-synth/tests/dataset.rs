@@ -1,5 +1,7 @@
 //! Datasets on disk: layout, file formats, determinism, resuming and growing.
 
+mod common;
+
 use ndarray::Array2;
 use ndarray_npy::ReadNpyExt;
 use sd360_synth::{render_dataset, render_pair, PairPaths, Split, SynthConfig, SynthError};
@@ -158,4 +160,39 @@ fn bad_settings_are_refused_before_any_file_is_written() {
     let err = render_dataset(&bad, dir.path(), 1, &|_| {}).unwrap_err();
     assert!(err.to_string().contains("multiple of 16"), "{err}");
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+}
+
+#[test]
+fn photographic_splits_record_their_textures_and_refuse_other_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = SynthConfig {
+        photo: Some(common::photographic()),
+        ..small(5)
+    };
+    render_dataset(&cfg, dir.path(), 2, &|_| {}).unwrap();
+    let split = dir.path().join("train");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(split.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["style"], "photographic");
+    assert_eq!(
+        (meta["textures"].as_u64(), meta["pictures"].as_u64()),
+        (Some(6), Some(3))
+    );
+    let digest = meta["texture_digest"].as_str().unwrap().to_string();
+    // The same textures resume; other textures, or none, would mix two datasets.
+    render_dataset(&cfg, dir.path(), 2, &|_| {}).unwrap();
+    let other = SynthConfig {
+        photo: Some(sd360_synth::Photographic::new(
+            common::library(6, 9, 99),
+            Some(common::library(3, 2, 22)),
+        )),
+        ..cfg.clone()
+    };
+    let err = render_dataset(&other, dir.path(), 2, &|_| {}).unwrap_err();
+    assert!(err.to_string().contains("texture"), "{err}");
+    let err = render_dataset(&small(5), dir.path(), 2, &|_| {}).unwrap_err();
+    assert!(err.to_string().contains("style"), "{err}");
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(split.join("meta.json")).unwrap()).unwrap();
+    assert_eq!(meta["texture_digest"].as_str(), Some(digest.as_str()));
 }

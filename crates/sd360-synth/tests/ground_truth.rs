@@ -1,8 +1,15 @@
 //! The ground truth is right: it agrees with the paper's Eq. 1, and it explains the images (warping
 //! the bottom image by it reproduces the top image).
 
+mod common;
+
 use sd360_core::geometry::{disparity_to_depth, Equirect};
 use sd360_synth::{render_pair, scene_of, Ray, SynthConfig};
+
+/// Both styles: procedural, and photographic (photographs, gloss, clutter) on the same seeds.
+fn styles(height: usize, seed: u64) -> [SynthConfig; 2] {
+    [cfg(height, seed), common::photo_cfg(height, seed)]
+}
 
 fn cfg(height: usize, seed: u64) -> SynthConfig {
     SynthConfig {
@@ -14,8 +21,8 @@ fn cfg(height: usize, seed: u64) -> SynthConfig {
 
 #[test]
 fn eq1_applied_to_the_disparity_gives_the_depth() {
-    for seed in [1, 2, 3] {
-        let c = cfg(64, seed);
+    for c in [1, 2, 3].into_iter().flat_map(|seed| styles(64, seed)) {
+        let seed = c.seed;
         let pair = render_pair(&c, 0);
         let eq = Equirect::new(pair.height, pair.width);
         let crop = pair.height / 20; // 5 % of the rows at each pole, as the evaluation crops
@@ -61,12 +68,21 @@ fn sample_column(img: &[u8], width: usize, height: usize, row: f64, col: usize) 
 
 #[test]
 fn warping_the_bottom_image_by_the_disparity_reproduces_the_top_image() {
+    warp_check(|seed| cfg(128, seed), [11, 12, 13]);
+}
+
+#[test]
+fn photographic_pairs_pass_the_warp_check_off_their_glossy_surfaces() {
+    warp_check(|seed| common::photo_cfg(128, seed), [11, 12, 13, 14]);
+}
+
+fn warp_check<const N: usize>(config: impl Fn(u64) -> SynthConfig, seeds: [u64; N]) {
     let (mut warp_err, mut zero_err, mut n) = (0.0, 0.0, 0usize);
-    for seed in [11, 12, 13] {
+    for seed in seeds {
         // Identical cameras (no exposure, blur or noise differences): only geometry remains.
         let c = SynthConfig {
             camera_effects: false,
-            ..cfg(128, seed)
+            ..config(seed)
         };
         let pair = render_pair(&c, 0);
         let (scene, rig) = scene_of(&c, 0);
@@ -92,6 +108,10 @@ fn warping_the_bottom_image_by_the_disparity_reproduces_the_top_image() {
                         dir: top_dir,
                     })
                     .unwrap();
+                // Highlights and reflections move with the viewpoint: no photometric match there.
+                if scene.materials[top_hit.material as usize].gloss > 0.0 {
+                    continue;
+                }
                 let p = top_hit.point;
                 // Occluded from the bottom camera: nothing to compare.
                 let to_p = p - rig.bottom;
@@ -154,8 +174,11 @@ fn warping_the_bottom_image_by_the_disparity_reproduces_the_top_image() {
 fn accelerated_ground_truth_equals_a_brute_force_trace() {
     // The binning must never drop an object a ray meets: compare every pixel with a trace that
     // tests all objects.
-    for seed in [31, 32, 33, 34] {
-        let c = cfg(48, seed);
+    for c in [31, 32, 33, 34]
+        .into_iter()
+        .flat_map(|seed| styles(48, seed))
+    {
+        let seed = c.seed;
         let pair = render_pair(&c, 0);
         let (scene, rig) = scene_of(&c, 0);
         let eq = Equirect::new(pair.height, pair.width);
@@ -173,4 +196,24 @@ fn accelerated_ground_truth_equals_a_brute_force_trace() {
             }
         }
     }
+}
+
+#[test]
+fn camera_effects_change_the_images_never_the_ground_truth() {
+    let mut misaligned = 0;
+    for seed in 40..52 {
+        let c = common::photo_cfg(32, seed);
+        let plain = SynthConfig {
+            camera_effects: false,
+            ..c.clone()
+        };
+        let (a, b) = (render_pair(&c, 0), render_pair(&plain, 0));
+        assert_eq!(a.disparity, b.disparity, "seed {seed}");
+        assert_eq!(a.depth, b.depth, "seed {seed}");
+        assert_ne!(a.top, b.top, "seed {seed}: consumer effects did nothing");
+        assert_ne!(a.bottom, b.bottom, "seed {seed}");
+        misaligned += scene_of(&c, 0).1.bottom_rotation.is_some() as usize;
+        assert!(scene_of(&plain, 0).1.bottom_rotation.is_none());
+    }
+    assert!(misaligned > 0, "no misaligned rig in 12 pairs");
 }
