@@ -29,12 +29,57 @@ fn side_axis(side: usize) -> (usize, f64) {
     (side / 2, if side % 2 == 1 { 1.0 } else { -1.0 })
 }
 
-pub fn generate_shell(rng: &mut SceneRng, materials: &mut Vec<Material>) -> Shell {
-    let w = log_uniform(rng, 2.5, 12.0);
-    let d = log_uniform(rng, 2.5, 12.0)
-        .clamp(w / 3.5, w * 3.5)
-        .min(12.0);
-    let h = uniform(rng, 2.4, 4.0);
+/// The main space's proportions: width and depth log-uniform, the depth kept within `aspect` of
+/// the width, height uniform; metres.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    pub width: (f64, f64),
+    pub depth: (f64, f64),
+    pub aspect: f64,
+    pub height: (f64, f64),
+}
+
+impl Plan {
+    /// The procedural style's rooms (renderer version 1).
+    pub const ROOM: Plan = Plan {
+        width: (2.5, 12.0),
+        depth: (2.5, 12.0),
+        aspect: 3.5,
+        height: (2.4, 4.0),
+    };
+    /// Rooms from box rooms to large living spaces.
+    pub const WIDE_ROOM: Plan = Plan {
+        width: (2.0, 15.0),
+        depth: (2.0, 15.0),
+        aspect: 4.0,
+        height: (2.3, 4.2),
+    };
+    pub const HALL: Plan = Plan {
+        width: (8.0, 25.0),
+        depth: (8.0, 25.0),
+        aspect: 3.0,
+        height: (4.0, 9.0),
+    };
+    pub const CORRIDOR: Plan = Plan {
+        width: (1.4, 3.0),
+        depth: (8.0, 30.0),
+        aspect: 25.0,
+        height: (2.3, 3.5),
+    };
+    pub const OPEN_PLAN: Plan = Plan {
+        width: (10.0, 25.0),
+        depth: (8.0, 20.0),
+        aspect: 3.0,
+        height: (2.6, 3.6),
+    };
+}
+
+pub fn generate_shell(rng: &mut SceneRng, materials: &mut Vec<Material>, plan: &Plan) -> Shell {
+    let w = log_uniform(rng, plan.width.0, plan.width.1);
+    let d = log_uniform(rng, plan.depth.0, plan.depth.1)
+        .clamp(w / plan.aspect, w * plan.aspect)
+        .min(plan.depth.1);
+    let h = uniform(rng, plan.height.0, plan.height.1);
     let mats = room_materials(rng, materials);
     let mut spaces = vec![Space {
         min: DVec3::ZERO,
@@ -221,7 +266,7 @@ mod tests {
         for seed in 0..200 {
             let mut rng = stream(seed, 1);
             let mut mats = Vec::new();
-            let shell = generate_shell(&mut rng, &mut mats);
+            let shell = generate_shell(&mut rng, &mut mats, &Plan::ROOM);
             let room = &shell.spaces[0];
             let size = room.size();
             assert!(
@@ -242,6 +287,40 @@ mod tests {
                     hit.is_some_and(|h| h.t.is_finite() && h.t > 0.0),
                     "seed {seed}"
                 );
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod plan_tests {
+    use super::*;
+    use crate::rng::stream;
+
+    #[test]
+    fn every_plan_gives_closed_spaces_of_its_size() {
+        for plan in [Plan::WIDE_ROOM, Plan::HALL, Plan::CORRIDOR, Plan::OPEN_PLAN] {
+            for seed in 0..50 {
+                let mut mats = Vec::new();
+                let shell = generate_shell(&mut stream(seed, 1), &mut mats, &plan);
+                let size = shell.spaces[0].size();
+                let (w, d) = (size.x, size.y);
+                assert!(
+                    (plan.width.0..=plan.width.1).contains(&w),
+                    "{plan:?}: {size}"
+                );
+                assert!(
+                    d <= plan.depth.1 && d >= w / plan.aspect - 1e-9,
+                    "{plan:?}: {size}"
+                );
+                assert!((plan.height.0..=plan.height.1).contains(&size.z));
+                let o = (shell.spaces[0].min + shell.spaces[0].max) * 0.5;
+                for k in 0..32 {
+                    let a = k as f64 * 0.7;
+                    let dir = DVec3::new(a.cos(), a.sin(), (k as f64 * 0.37).sin()).normalize();
+                    let hit = shell.exit(&crate::primitives::Ray { origin: o, dir });
+                    assert!(hit.is_some_and(|h| h.t.is_finite() && h.t > 0.0));
+                }
             }
         }
     }

@@ -6,13 +6,14 @@ use crate::camera::{auto_exposure, develop, random_development, random_looks};
 use crate::clutter::CLUTTER_SHARE;
 use crate::config::SynthConfig;
 use crate::consumer::random_consumer;
+use crate::layout::Plan;
 use crate::primitives::Ray;
 use crate::rig::Rig;
-use crate::rng::{chance, uniform};
+use crate::rng::{chance, uniform, weighted};
 use crate::rng::{pair_seed, stream};
 use crate::scene::{Hit, Scene, LIGHT_CENTRE};
 use crate::shading::{shade, LightBins};
-use crate::world::generate;
+use crate::world::{generate, generate_with};
 use glam::{DMat3, DVec3, Vec3};
 use rayon::prelude::*;
 use sd360_core::geometry::{theta_of, Equirect};
@@ -45,7 +46,16 @@ pub struct RenderedPair {
 /// The scene and rig of pair `index`, as [`render_pair`] renders them.
 pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
     let seed = pair_seed(cfg.seed, cfg.split.salt(), index);
-    let (mut scene, mut rig) = generate(seed, cfg.baseline, cfg.max_yaw_deg.to_radians());
+    let yaw = cfg.max_yaw_deg.to_radians();
+    let (mut scene, mut rig) = match &cfg.photo {
+        None => generate(seed, cfg.baseline, yaw),
+        Some(_) => {
+            // Photographs are taken in halls, corridors and offices too.
+            let plans = [Plan::WIDE_ROOM, Plan::HALL, Plan::CORRIDOR, Plan::OPEN_PLAN];
+            let kind = weighted(&mut stream(seed, 13), &[0.55, 0.15, 0.15, 0.15]);
+            generate_with(seed, cfg.baseline, yaw, &plans[kind])
+        }
+    };
     if let Some(photo) = &cfg.photo {
         // Streams of their own: the procedural scene above is drawn exactly as before.
         crate::photo::apply(&mut scene, photo, &mut stream(seed, 8));

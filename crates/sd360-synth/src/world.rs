@@ -1,7 +1,7 @@
 //! One random scene and rig from one seed: floor plan, rig position, furniture, lights, ambient.
 
 use crate::furniture::Placer;
-use crate::layout::generate_shell;
+use crate::layout::{generate_shell, Plan};
 use crate::rig::{place_rig, Rig};
 use crate::rng::{stream, uniform};
 use crate::scene::{Light, Scene};
@@ -13,9 +13,14 @@ const WALL_MARGIN: f64 = 0.6;
 
 /// Scene and rig of a pair. `max_yaw` (radians) bounds the rig's turn about the vertical.
 pub fn generate(pair_seed: u64, baseline: f64, max_yaw: f64) -> (Scene, Rig) {
+    generate_with(pair_seed, baseline, max_yaw, &Plan::ROOM)
+}
+
+/// [`generate`] with the main space drawn from `plan`.
+pub fn generate_with(pair_seed: u64, baseline: f64, max_yaw: f64, plan: &Plan) -> (Scene, Rig) {
     let mut rng = stream(pair_seed, 1);
     let mut materials = Vec::new();
-    let shell = generate_shell(&mut rng, &mut materials);
+    let shell = generate_shell(&mut rng, &mut materials, plan);
     let rig = place_rig(&mut rng, &shell, baseline, WALL_MARGIN, max_yaw);
     let (objects, mut lights) = {
         let mut placer = Placer::new(&mut rng, &shell, rig, &mut materials);
