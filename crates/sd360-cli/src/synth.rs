@@ -3,6 +3,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Args, ValueEnum};
 use indicatif::{ProgressBar, ProgressStyle};
+use sd360_synth::mesh::MeshLibrary;
 use sd360_synth::texture_library::DEFAULT_TEXTURE_SIZE;
 use sd360_synth::{
     render_dataset, write_preview, PairStatus, Photographic, Split, SynthConfig, TextureLibrary,
@@ -42,7 +43,8 @@ impl From<SplitArg> for Split {
 #[command(
     after_help = "Examples:\n  sd360 synth --out data/synth --count 20 --preview synth.png\n  \
 sd360 synth --out data/synth --count 200 --split val --seed 7 --height 256\n  \
-sd360 synth --out data/photo --count 20 --textures .cache/assets/train --pictures .cache/assets/pictures"
+sd360 synth --out data/photo --count 20 --textures .cache/assets/train --pictures .cache/assets/pictures \\\n    \
+--furniture .cache/assets/furniture"
 )]
 pub struct SynthArgs {
     /// Dataset folder; the split's pairs go into <OUT>/<SPLIT>/.
@@ -80,6 +82,10 @@ pub struct SynthArgs {
     /// Images for posters, pictures, rugs and views through windows (default: the textures).
     #[arg(long, value_name = "PATH", requires = "textures")]
     pub pictures: Vec<PathBuf>,
+    /// Furniture meshes: Sweet Home 3D catalogues (.sh3f, or folders holding them) placed in the
+    /// photographic rooms with their materials and textures.
+    #[arg(long, value_name = "PATH", requires = "textures")]
+    pub furniture: Vec<PathBuf>,
     /// Longest side textures are kept at, pixels (larger images are shrunk when loaded).
     #[arg(long, default_value_t = DEFAULT_TEXTURE_SIZE, requires = "textures")]
     pub texture_size: u32,
@@ -113,7 +119,20 @@ impl SynthArgs {
             } else {
                 Some(load(&self.pictures, "pictures")?)
             };
-            Some(Photographic::new(textures, pictures))
+            let photo = Photographic::new(textures, pictures);
+            Some(if self.furniture.is_empty() {
+                photo
+            } else {
+                let meshes = MeshLibrary::load(&self.furniture, self.texture_size)
+                    .context("loading the furniture")?;
+                eprintln!(
+                    "sd360 synth: {} furniture models ({} left out: doors, windows, too large or \
+                     unreadable)",
+                    meshes.meshes.len(),
+                    meshes.skipped.len()
+                );
+                photo.with_furniture(meshes)
+            })
         };
         Ok(SynthConfig {
             height: self.height,

@@ -109,6 +109,7 @@ pub fn add(scene: &mut Scene, rig: &Rig, photo: &Photographic, rng: &mut SceneRn
         scene.objects.push(Object {
             shape,
             material: (scene.materials.len() - 1) as u16,
+            mesh: None,
         });
         added += 1;
     }

@@ -161,7 +161,11 @@ impl<'a> Placer<'a> {
             self.floor_plan.push((lo, hi));
         }
         for (shape, material) in shapes {
-            self.objects.push(Object { shape, material });
+            self.objects.push(Object {
+                shape,
+                material,
+                mesh: None,
+            });
         }
         let (c, s) = (yaw.cos(), yaw.sin());
         for &(centre, extent, intensity) in &item.lights {

@@ -26,6 +26,8 @@ pub mod error;
 pub mod furniture;
 pub mod layout;
 pub mod materials;
+pub mod mesh;
+pub mod mesh_furniture;
 pub mod noise;
 pub mod photo;
 pub mod preview;

@@ -6,6 +6,7 @@
 //! walls gloss, and spreads light from dark and moody to saturated; a share of scenes also gets
 //! clutter ([`crate::clutter`]).
 
+use crate::mesh::MeshLibrary;
 use crate::rng::{chance, log_uniform, normal, uniform, SceneRng};
 use crate::scene::Scene;
 use crate::texture_library::TextureLibrary;
@@ -21,6 +22,8 @@ pub struct Photographic {
     pub library: Arc<TextureLibrary>,
     /// First picture; equal to the library's length when pictures come from the surfaces.
     pub pictures_from: usize,
+    /// Furniture meshes, whose textures sit at the end of the library.
+    pub furniture: Option<Arc<MeshLibrary>>,
 }
 
 impl fmt::Debug for Photographic {
@@ -29,6 +32,10 @@ impl fmt::Debug for Photographic {
             .field("textures", &self.pictures_from)
             .field("pictures", &(self.library.len() - self.pictures_from))
             .field("digest", &format_args!("{:016x}", self.library.digest))
+            .field(
+                "furniture",
+                &self.furniture.as_ref().map(|f| f.meshes.len()),
+            )
             .finish()
     }
 }
@@ -49,7 +56,36 @@ impl Photographic {
         Photographic {
             library: Arc::new(library),
             pictures_from,
+            furniture: None,
         }
+    }
+
+    /// Adds furniture meshes; their textures move into the library (after the pictures, so the
+    /// surface and picture indices stay where they were).
+    pub fn with_furniture(mut self, mut meshes: MeshLibrary) -> Self {
+        let lib = Arc::make_mut(&mut self.library);
+        for mesh in &mut meshes.meshes {
+            for m in &mut mesh.materials {
+                if let Some(t) = m.texture.take() {
+                    m.library_texture = Some(lib.textures.len() as u32);
+                    lib.textures.push(t);
+                }
+            }
+        }
+        self.furniture = Some(Arc::new(meshes));
+        self
+    }
+
+    /// Textures of surfaces and pictures (furniture textures come after them).
+    fn photo_count(&self) -> usize {
+        self.library.len()
+            - self.furniture.as_ref().map_or(0, |f| {
+                f.meshes
+                    .iter()
+                    .flat_map(|m| &m.materials)
+                    .filter(|m| m.library_texture.is_some())
+                    .count()
+            })
     }
 
     pub fn surface_count(&self) -> usize {
@@ -57,7 +93,7 @@ impl Photographic {
     }
 
     pub fn picture_count(&self) -> usize {
-        self.library.len() - self.pictures_from
+        self.photo_count() - self.pictures_from
     }
 
     fn surface(&self, rng: &mut SceneRng) -> u32 {
@@ -74,7 +110,7 @@ impl Photographic {
 
     /// Texture for any random surface (clutter).
     pub fn any(&self, rng: &mut SceneRng) -> u32 {
-        rng_index(rng, self.library.len()) as u32
+        rng_index(rng, self.photo_count()) as u32
     }
 }
 

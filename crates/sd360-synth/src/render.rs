@@ -60,9 +60,11 @@ pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
         // Streams of their own: the procedural scene above is drawn exactly as before.
         crate::photo::apply(&mut scene, photo, &mut stream(seed, 8));
         let mut rng = stream(seed, 9);
-        if chance(&mut rng, CLUTTER_SHARE) {
+        let cluttered = chance(&mut rng, CLUTTER_SHARE);
+        if cluttered {
             crate::clutter::add(&mut scene, &rig, photo, &mut stream(seed, 10));
         }
+        crate::mesh_furniture::place(&mut scene, &rig, photo, &mut stream(seed, 14), cluttered);
         if cfg.camera_effects && chance(&mut rng, MISALIGNED_SHARE) {
             rig.bottom_rotation = Some(Rig::misalignment(
                 uniform(&mut rng, 0.0, MAX_TILT_DEG).to_radians(),

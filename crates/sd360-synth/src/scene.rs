@@ -1,7 +1,8 @@
 //! A scene: the architecture, the objects in it, their materials and the lights; and the queries the
 //! renderer makes of it (nearest hit, is a segment blocked).
 
-use crate::primitives::{Ray, Shape};
+use crate::mesh::{MeshLibrary, MeshRef};
+use crate::primitives::{Ray, Shape, ShapeHit};
 use crate::shell::Shell;
 use crate::texture_library::TextureLibrary;
 use crate::textures::{Material, Pattern};
@@ -10,8 +11,12 @@ use std::sync::Arc;
 
 #[derive(Debug, Clone, Copy)]
 pub struct Object {
+    /// The object's shape; for a mesh, its bounding box (placement, bins and clearances use it).
     pub shape: Shape,
+    /// Material; for a mesh, that of its material 0, the others following it.
     pub material: u16,
+    /// The triangles inside the box, if the object is a mesh.
+    pub mesh: Option<MeshRef>,
 }
 
 /// A light: a small disc or panel, sampled at four fixed points and its centre. Each colour sample
@@ -50,6 +55,8 @@ pub struct Scene {
     pub ambient: Vec3,
     /// Photographs that [`Pattern::Image`] materials index; `None` in procedural scenes.
     pub textures: Option<Arc<TextureLibrary>>,
+    /// Meshes that objects' [`MeshRef`]s index.
+    pub meshes: Option<Arc<MeshLibrary>>,
 }
 
 /// The nearest surface along a ray.
@@ -69,6 +76,31 @@ pub struct Hit {
 pub const SHELL_SURFACE: u32 = 1 << 31;
 
 impl Scene {
+    /// Where a ray enters object `i` within `(t_min, t_max)`, and the material offset of the part
+    /// it meets (0 for analytic shapes).
+    #[inline]
+    pub fn intersect_object(
+        &self,
+        i: usize,
+        ray: &Ray,
+        t_min: f64,
+        t_max: f64,
+    ) -> Option<(ShapeHit, u16)> {
+        let o = &self.objects[i];
+        match (o.mesh, &o.shape, &self.meshes) {
+            (
+                Some(m),
+                Shape::Cuboid {
+                    centre, cos, sin, ..
+                },
+                Some(lib),
+            ) => lib.meshes[m.mesh as usize]
+                .intersect_instance(ray, *centre, *cos, *sin, m.scale, t_min, t_max),
+            (Some(_), _, _) => panic!("mesh object {i} without its mesh library or box"),
+            (None, shape, _) => shape.intersect(ray, t_min, t_max).map(|h| (h, 0)),
+        }
+    }
+
     /// Albedo of material `m` at a hit, for a pixel footprint of `footprint` metres: photographs
     /// looked up in the scene's library, everything else procedural.
     pub fn albedo(&self, m: &Material, hit: &Hit, footprint: f64) -> Vec3 {
@@ -112,19 +144,18 @@ impl Scene {
         let mut best_t = wall.t;
         let mut best = None;
         for &i in candidates {
-            let o = &self.objects[i as usize];
-            if let Some(h) = o.shape.intersect(ray, 1e-9, best_t) {
+            if let Some((h, part)) = self.intersect_object(i as usize, ray, 1e-9, best_t) {
                 best_t = h.t;
-                best = Some((i, h));
+                best = Some((i, h, part));
             }
         }
         Some(match best {
-            Some((i, h)) => Hit {
+            Some((i, h, part)) => Hit {
                 t: h.t,
                 point: ray.at(h.t),
                 normal: h.normal,
                 uv: h.uv,
-                material: self.objects[i as usize].material,
+                material: self.objects[i as usize].material + part,
                 surface: (i << 3) | h.face as u32,
             },
             None => {
@@ -165,9 +196,7 @@ impl Scene {
             return true;
         }
         candidates.iter().any(|&i| {
-            self.objects[i as usize]
-                .shape
-                .intersect(&ray, 1e-9, t_max)
+            self.intersect_object(i as usize, &ray, 1e-9, t_max)
                 .is_some()
         })
     }

@@ -51,6 +51,7 @@ pub fn generate_with(pair_seed: u64, baseline: f64, max_yaw: f64, plan: &Plan) -
             lights,
             ambient,
             textures: None,
+            meshes: None,
         },
         rig,
     )

@@ -212,7 +212,12 @@ fn camera_effects_change_the_images_never_the_ground_truth() {
         assert_eq!(a.depth, b.depth, "seed {seed}");
         assert_ne!(a.top, b.top, "seed {seed}: consumer effects did nothing");
         assert_ne!(a.bottom, b.bottom, "seed {seed}");
-        misaligned += scene_of(&c, 0).1.bottom_rotation.is_some() as usize;
+        let (scene, rig) = scene_of(&c, 0);
+        misaligned += rig.bottom_rotation.is_some() as usize;
+        assert!(
+            scene.objects.iter().any(|o| o.mesh.is_some()),
+            "seed {seed}: no furniture mesh"
+        );
         assert!(scene_of(&plain, 0).1.bottom_rotation.is_none());
     }
     assert!(misaligned > 0, "no misaligned rig in 12 pairs");
