@@ -1,6 +1,8 @@
 //! Datasets on disk, in the layout of the paper's sets:
 //! `<out>/<split>/image_up/<n>.png`, `image_down/<n>.png`, `disp_up/<n>.npy` (float32 degrees),
-//! `depth_up/<n>.npy` (float32 metres), 0 = invalid, plus `<out>/<split>/meta.json`.
+//! `depth_up/<n>.npy` (float32 metres), 0 = invalid, plus `<out>/<split>/meta.json`. Photographic
+//! splits also have `valid_up/<n>.png` (8-bit grey, 255 where the ground truth holds), because
+//! their sky is a valid disparity of 0.
 //!
 //! Every file is written atomically, so a pair whose four files exist is complete: rendering again
 //! into the same folder skips those and renders the rest, and a larger count adds pairs.
@@ -8,6 +10,7 @@
 use crate::config::{SynthConfig, PHOTOGRAPHIC_VERSION, RENDERER_VERSION};
 use crate::error::{Result, SynthError};
 use crate::render::{render_pair, RenderedPair};
+use image::ImageEncoder;
 use rayon::prelude::*;
 use sd360_core::io::color::write_rgb8_png;
 use sd360_core::io::maps::write_map;
@@ -16,13 +19,15 @@ use sd360_core::{MapKind, ScalarMap};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
 
-/// The four files of pair `n`.
+/// The files of pair `n`.
 #[derive(Debug, Clone)]
 pub struct PairPaths {
     pub image_up: PathBuf,
     pub image_down: PathBuf,
     pub disp_up: PathBuf,
     pub depth_up: PathBuf,
+    /// The validity mask, in photographic splits.
+    pub valid_up: Option<PathBuf>,
 }
 
 impl PairPaths {
@@ -32,16 +37,25 @@ impl PairPaths {
             image_down: split_dir.join("image_down").join(format!("{n}.png")),
             disp_up: split_dir.join("disp_up").join(format!("{n}.npy")),
             depth_up: split_dir.join("depth_up").join(format!("{n}.npy")),
+            valid_up: None,
         }
     }
 
-    pub fn all(&self) -> [&Path; 4] {
-        [
+    /// The same with the validity mask (photographic splits).
+    pub fn with_mask(mut self, split_dir: &Path, n: u64) -> Self {
+        self.valid_up = Some(split_dir.join("valid_up").join(format!("{n}.png")));
+        self
+    }
+
+    pub fn all(&self) -> Vec<&Path> {
+        let mut v: Vec<&Path> = vec![
             &self.image_up,
             &self.image_down,
             &self.disp_up,
             &self.depth_up,
-        ]
+        ];
+        v.extend(self.valid_up.as_deref());
+        v
     }
 
     pub fn complete(&self) -> bool {
@@ -78,6 +92,18 @@ pub fn write_pair(paths: &PairPaths, pair: &RenderedPair) -> Result<()> {
         &ScalarMap::new(h, w, pair.disparity.clone()),
         MapKind::Disparity,
     )?;
+    if let Some(p) = &paths.valid_up {
+        write_atomic(p, |out| {
+            image::codecs::png::PngEncoder::new(out)
+                .write_image(
+                    &pair.valid,
+                    w as u32,
+                    h as u32,
+                    image::ExtendedColorType::L8,
+                )
+                .map_err(std::io::Error::other)
+        })?;
+    }
     write_rgb8_png(&paths.image_down, w, h, &pair.bottom)?;
     // The top image last: a reader listing image_up finds only pairs whose other files exist.
     write_rgb8_png(&paths.image_up, w, h, &pair.top)?;
@@ -198,7 +224,12 @@ pub fn render_dataset(
 ) -> Result<DatasetSummary> {
     cfg.validate()?;
     let split_dir = out.join(cfg.split.name());
-    for sub in SUBDIRS {
+    let photographic = cfg.photo.is_some();
+    let subdirs = SUBDIRS
+        .iter()
+        .copied()
+        .chain(photographic.then_some("valid_up"));
+    for sub in subdirs {
         let dir = split_dir.join(sub);
         std::fs::create_dir_all(&dir).map_err(|source| SynthError::Io { path: dir, source })?;
     }
@@ -209,7 +240,10 @@ pub fn render_dataset(
     let statuses: Vec<PairStatus> = (0..count)
         .into_par_iter()
         .map(|n| -> Result<PairStatus> {
-            let paths = PairPaths::new(&split_dir, n);
+            let mut paths = PairPaths::new(&split_dir, n);
+            if photographic {
+                paths = paths.with_mask(&split_dir, n);
+            }
             let status = if paths.complete() {
                 PairStatus::Skipped(n)
             } else {

@@ -182,7 +182,11 @@ impl<'a> Placer<'a> {
                 } * 0.5;
                 origin + rot(centre + off)
             });
-            self.lights.push(Light { points, intensity });
+            self.lights.push(Light {
+                points,
+                intensity,
+                far: false,
+            });
         }
         true
     }
@@ -865,6 +869,9 @@ impl<'a> Placer<'a> {
     }
 
     fn ceiling_light(&mut self, space: usize) -> bool {
+        if self.shell.spaces[space].open_top {
+            return false; // nothing hangs from the sky
+        }
         if chance(self.rng, 0.35) {
             return self.pendant(space, Some(true));
         }
@@ -898,6 +905,9 @@ impl<'a> Placer<'a> {
 
     /// A lamp hanging on a cord; `lit` forces it to bring a light (the space's main light).
     fn pendant(&mut self, space: usize, lit: Option<bool>) -> bool {
+        if self.shell.spaces[space].open_top {
+            return false; // nothing hangs from the sky
+        }
         let s = self.shell.spaces[space].clone();
         let Some(p) = self.floor_point(space, 0.5) else {
             return false;
@@ -929,6 +939,9 @@ impl<'a> Placer<'a> {
     }
 
     fn beam(&mut self, space: usize) -> bool {
+        if self.shell.spaces[space].open_top {
+            return false; // nothing hangs from the sky
+        }
         let s = self.shell.spaces[space].clone();
         let along_x = chance(self.rng, 0.5);
         let size = s.size();

@@ -37,6 +37,8 @@ pub struct Plan {
     pub depth: (f64, f64),
     pub aspect: f64,
     pub height: (f64, f64),
+    /// Open to the sky (the height is that of the walls).
+    pub open: bool,
 }
 
 impl Plan {
@@ -46,6 +48,7 @@ impl Plan {
         depth: (2.5, 12.0),
         aspect: 3.5,
         height: (2.4, 4.0),
+        open: false,
     };
     /// Rooms from box rooms to large living spaces.
     pub const WIDE_ROOM: Plan = Plan {
@@ -53,24 +56,36 @@ impl Plan {
         depth: (2.0, 15.0),
         aspect: 4.0,
         height: (2.3, 4.2),
+        open: false,
     };
     pub const HALL: Plan = Plan {
         width: (8.0, 25.0),
         depth: (8.0, 25.0),
         aspect: 3.0,
         height: (4.0, 9.0),
+        open: false,
     };
     pub const CORRIDOR: Plan = Plan {
         width: (1.4, 3.0),
         depth: (8.0, 30.0),
         aspect: 25.0,
         height: (2.3, 3.5),
+        open: false,
+    };
+    /// A courtyard: walls all round, the sky above.
+    pub const COURTYARD: Plan = Plan {
+        width: (6.0, 30.0),
+        depth: (6.0, 30.0),
+        aspect: 3.0,
+        height: (3.0, 12.0),
+        open: true,
     };
     pub const OPEN_PLAN: Plan = Plan {
         width: (10.0, 25.0),
         depth: (8.0, 20.0),
         aspect: 3.0,
         height: (2.6, 3.6),
+        open: false,
     };
 }
 
@@ -86,6 +101,7 @@ pub fn generate_shell(rng: &mut SceneRng, materials: &mut Vec<Material>, plan: &
         max: DVec3::new(w, d, h),
         materials: mats,
         kind: SpaceKind::Room,
+        open_top: plan.open,
     }];
 
     if chance(rng, 0.4) {
@@ -144,6 +160,7 @@ fn add_arm(rng: &mut SceneRng, spaces: &mut Vec<Space>, mats: [u16; 6]) {
         max,
         materials: mats,
         kind: SpaceKind::Room,
+        open_top: room.open_top,
     });
 }
 
@@ -219,6 +236,7 @@ fn add_door(rng: &mut SceneRng, spaces: &mut Vec<Space>, materials: &mut Vec<Mat
         max: bmax,
         materials: [0; 6],
         kind: SpaceKind::Beyond,
+        open_top: false,
     };
     // The passage must lead out of the room, not into another part of it, and the new space must
     // not cut into existing ones (walls between spaces need their thickness).
@@ -248,6 +266,7 @@ fn add_door(rng: &mut SceneRng, spaces: &mut Vec<Space>, materials: &mut Vec<Mat
         max: pmax,
         materials: passage_mats,
         kind: SpaceKind::Passage,
+        open_top: false,
     });
     spaces.push(Space {
         materials: beyond_mats,
@@ -299,7 +318,13 @@ mod plan_tests {
 
     #[test]
     fn every_plan_gives_closed_spaces_of_its_size() {
-        for plan in [Plan::WIDE_ROOM, Plan::HALL, Plan::CORRIDOR, Plan::OPEN_PLAN] {
+        for plan in [
+            Plan::WIDE_ROOM,
+            Plan::HALL,
+            Plan::CORRIDOR,
+            Plan::OPEN_PLAN,
+            Plan::COURTYARD,
+        ] {
             for seed in 0..50 {
                 let mut mats = Vec::new();
                 let shell = generate_shell(&mut stream(seed, 1), &mut mats, &plan);
@@ -320,6 +345,16 @@ mod plan_tests {
                     let dir = DVec3::new(a.cos(), a.sin(), (k as f64 * 0.37).sin()).normalize();
                     let hit = shell.exit(&crate::primitives::Ray { origin: o, dir });
                     assert!(hit.is_some_and(|h| h.t.is_finite() && h.t > 0.0));
+                    // Only open plans see the sky, and only looking up.
+                    let sky = hit.unwrap().is_sky(&shell);
+                    assert!(!sky || (plan.open && dir.z > 0.0), "{plan:?} {dir}");
+                }
+                if plan.open {
+                    let up = shell.exit(&crate::primitives::Ray {
+                        origin: o,
+                        dir: DVec3::Z,
+                    });
+                    assert!(up.unwrap().is_sky(&shell));
                 }
             }
         }

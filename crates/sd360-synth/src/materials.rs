@@ -408,3 +408,14 @@ fn foliage_pattern(rng: &mut SceneRng) -> Material {
     let b = a * uniform(rng, 0.3, 0.6) as f32;
     base(noise(rng, (0.01, 0.08), true), a, b, rng)
 }
+
+/// A sky: blue to white with clouds, emitting (lies on the cloud plane, metres).
+pub fn sky(rng: &mut SceneRng) -> Material {
+    let blue = colour(rng, (0.55, 0.62), (0.2, 0.7), (0.6, 1.0));
+    let cloud = colour(rng, (0.0, 1.0), (0.0, 0.08), (0.8, 1.0));
+    let mut m = base(noise(rng, (200.0, 3000.0), false), blue, cloud, rng);
+    m.emission = uniform(rng, 3.0, 8.0) as f32;
+    m.grime = 0.0;
+    m.rot = (1.0, 0.0);
+    with_role(m, Role::Other)
+}

@@ -11,7 +11,7 @@ use crate::primitives::Ray;
 use crate::rig::Rig;
 use crate::rng::{chance, uniform, weighted};
 use crate::rng::{pair_seed, stream};
-use crate::scene::{Hit, Scene, LIGHT_CENTRE};
+use crate::scene::{Hit, Scene, CLOUD_HEIGHT, LIGHT_CENTRE, SKY_SURFACE};
 use crate::shading::{shade, LightBins};
 use crate::world::{generate, generate_with};
 use glam::{DMat3, DVec3, Vec3};
@@ -41,6 +41,9 @@ pub struct RenderedPair {
     pub disparity: Vec<f32>,
     /// Metres along the top pixel's ray; 0 = invalid.
     pub depth: Vec<f32>,
+    /// 255 where the ground truth holds: a valid disparity, or the sky (disparity 0 at
+    /// infinity, a true value, not a hole; its depth stays 0 = unknown).
+    pub valid: Vec<u8>,
 }
 
 /// The scene and rig of pair `index`, as [`render_pair`] renders them.
@@ -50,9 +53,15 @@ pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
     let (mut scene, mut rig) = match &cfg.photo {
         None => generate(seed, cfg.baseline, yaw),
         Some(_) => {
-            // Photographs are taken in halls, corridors and offices too.
-            let plans = [Plan::WIDE_ROOM, Plan::HALL, Plan::CORRIDOR, Plan::OPEN_PLAN];
-            let kind = weighted(&mut stream(seed, 13), &[0.55, 0.15, 0.15, 0.15]);
+            // Photographs are taken in halls, corridors, offices and courtyards too.
+            let plans = [
+                Plan::WIDE_ROOM,
+                Plan::HALL,
+                Plan::CORRIDOR,
+                Plan::OPEN_PLAN,
+                Plan::COURTYARD,
+            ];
+            let kind = weighted(&mut stream(seed, 13), &[0.5, 0.13, 0.13, 0.12, 0.12]);
             generate_with(seed, cfg.baseline, yaw, &plans[kind])
         }
     };
@@ -183,7 +192,13 @@ impl Camera<'_> {
                 // The pixel's size on the surface, stretched by grazing incidence (capped: at true
                 // grazing the whole texture would average out).
                 let cos = hit.normal.dot(dir).abs().max(0.2);
-                let footprint = hit.t * (PI / h as f64) / cos;
+                // The sky lies on its cloud plane for filtering.
+                let distance = if hit.t.is_finite() {
+                    hit.t
+                } else {
+                    CLOUD_HEIGHT / dir.z.max(0.01)
+                };
+                let footprint = distance * (PI / h as f64) / cos;
                 (
                     shade(self.scene, self.lights, &hit, light_point, footprint, dir),
                     Some(hit),
@@ -288,12 +303,23 @@ pub fn render_scene(scene: &Scene, rig: &Rig, cfg: &SynthConfig, seed: u64) -> R
     let top = rig.top();
     let mut depth = vec![0f32; h * w];
     let mut disparity = vec![0f32; h * w];
-    for ((hit, z), d) in top_hits.iter().zip(&mut depth).zip(&mut disparity) {
+    let mut valid = vec![0u8; h * w];
+    for (((hit, z), d), ok) in top_hits
+        .iter()
+        .zip(&mut depth)
+        .zip(&mut disparity)
+        .zip(&mut valid)
+    {
         let Some(hit) = hit else { continue };
+        if hit.surface == SKY_SURFACE {
+            *ok = 255;
+            continue;
+        }
         let disp = (theta_of(hit.point - rig.bottom) - theta_of(hit.point - top)).to_degrees();
         if hit.t.is_finite() && hit.t > 0.0 && disp.is_finite() && disp > 0.0 {
             *z = hit.t as f32;
             *d = disp as f32;
+            *ok = 255;
         }
     }
 
@@ -340,6 +366,7 @@ pub fn render_scene(scene: &Scene, rig: &Rig, cfg: &SynthConfig, seed: u64) -> R
         bottom,
         disparity,
         depth,
+        valid,
     }
 }
 

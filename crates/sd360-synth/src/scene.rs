@@ -28,7 +28,17 @@ pub struct Light {
     pub points: [DVec3; 4],
     /// Radiant intensity, linear RGB; irradiance falls off with the square of the distance.
     pub intensity: Vec3,
+    /// Outside the free space (the sun above a courtyard): its light comes in only through the
+    /// sky.
+    pub far: bool,
 }
+
+/// Distance at which a sky hit's point is put (rays into the sky have `t` = infinity).
+pub const SKY_DISTANCE: f64 = 1e6;
+/// Height of the cloud layer the sky's texture lies on, metres.
+pub const CLOUD_HEIGHT: f64 = 1000.0;
+/// Marks sky hits in [`Hit::surface`].
+pub const SKY_SURFACE: u32 = u32::MAX;
 
 /// Index of the centre in [`Light::sample_point`].
 pub const LIGHT_CENTRE: usize = 4;
@@ -141,7 +151,8 @@ impl Scene {
     /// Nearest hit among the shell and the listed objects.
     pub fn trace_with(&self, ray: &Ray, candidates: &[u32]) -> Option<Hit> {
         let wall = self.shell.exit(ray)?;
-        let mut best_t = wall.t;
+        let sky = wall.is_sky(&self.shell);
+        let mut best_t = if sky { f64::INFINITY } else { wall.t };
         let mut best = None;
         for &i in candidates {
             if let Some((h, part)) = self.intersect_object(i as usize, ray, 1e-9, best_t) {
@@ -158,6 +169,20 @@ impl Scene {
                 material: self.objects[i as usize].material + part,
                 surface: (i << 3) | h.face as u32,
             },
+            None if sky => {
+                // Clouds on a plane far above, seen the same from both cameras: at infinity
+                // the baseline does not matter.
+                let d = ray.dir;
+                let k = CLOUD_HEIGHT / d.z.max(0.01);
+                Hit {
+                    t: f64::INFINITY,
+                    point: ray.origin + d * SKY_DISTANCE,
+                    normal: -d,
+                    uv: DVec2::new(d.x * k, d.y * k),
+                    material: self.shell.spaces[wall.space].materials[wall.face],
+                    surface: SKY_SURFACE,
+                }
+            }
             None => {
                 let p = ray.at(wall.t);
                 Hit {
@@ -181,6 +206,37 @@ impl Scene {
     /// Whether anything among the shell and the listed objects lies strictly between `from` (a point
     /// in free space, such as a light) and the point `dist` away along unit `dir`.
     pub fn blocked(&self, from: DVec3, dir: DVec3, dist: f64, candidates: &[u32]) -> bool {
+        self.blocked_from(from, dir, dist, candidates, false)
+    }
+
+    /// [`Scene::blocked`] for a light that may be `far` (outside the free space): its segment is
+    /// then followed from the lit point outward, and only the sky lets it through.
+    pub fn blocked_from(
+        &self,
+        from: DVec3,
+        dir: DVec3,
+        dist: f64,
+        candidates: &[u32],
+        far: bool,
+    ) -> bool {
+        if far {
+            let back = Ray {
+                origin: from + dir * dist,
+                dir: -dir,
+            };
+            let t_min = 1e-6 + dist * 1e-12;
+            if self
+                .shell
+                .exit(&back)
+                .is_none_or(|w| !w.is_sky(&self.shell))
+            {
+                return true;
+            }
+            return candidates.iter().any(|&i| {
+                self.intersect_object(i as usize, &back, t_min, dist)
+                    .is_some()
+            });
+        }
         let ray = Ray { origin: from, dir };
         // Relative slack: the far end lies on a surface, which must not shadow itself.
         let t_max = dist * (1.0 - 1e-7) - 1e-7;

@@ -116,7 +116,8 @@ fn shade_bounce(
         if cos <= 0.0 {
             continue;
         }
-        if scene.blocked(point, -l, dist, bins.get(i, light_point).lookup(-l)) {
+        let candidates = bins.get(i, light_point).lookup(-l);
+        if scene.blocked_from(point, -l, dist, candidates, light.far) {
             continue;
         }
         // A light is a small disc, not a point: do not let irradiance blow up right next to it.

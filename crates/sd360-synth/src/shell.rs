@@ -28,6 +28,8 @@ pub struct Space {
     /// Material index per face, in face order.
     pub materials: [u16; 6],
     pub kind: SpaceKind,
+    /// No ceiling: a ray leaving through the top sees the sky, at infinity (courtyards).
+    pub open_top: bool,
 }
 
 impl Space {
@@ -79,6 +81,11 @@ pub struct ShellHit {
 }
 
 impl ShellHit {
+    /// Whether the ray left into the sky (through the top of an open space).
+    pub fn is_sky(&self, shell: &Shell) -> bool {
+        self.face == CEILING && shell.spaces[self.space].open_top
+    }
+
     /// Normal facing into the free space.
     pub fn normal(&self) -> DVec3 {
         let mut n = DVec3::ZERO;
@@ -154,6 +161,7 @@ mod tests {
             max: DVec3::from(max),
             materials: [0; 6],
             kind: SpaceKind::Room,
+            open_top: false,
         }
     }
 

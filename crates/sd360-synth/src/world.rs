@@ -2,14 +2,18 @@
 
 use crate::furniture::Placer;
 use crate::layout::{generate_shell, Plan};
+use crate::materials;
 use crate::rig::{place_rig, Rig};
-use crate::rng::{stream, uniform};
+use crate::rng::{log_uniform, normal, stream, uniform};
 use crate::scene::{Light, Scene};
+use crate::shell::CEILING;
 use glam::{DVec3, Vec3};
 
 /// How far the rig keeps from the walls of the space it stands in, metres. Closer, one wall fills
 /// half the panorama, which real captures avoid.
 const WALL_MARGIN: f64 = 0.6;
+/// How far the sun is put, metres: far enough for parallel light over a courtyard.
+const SUN_DISTANCE: f64 = 2000.0;
 
 /// Scene and rig of a pair. `max_yaw` (radians) bounds the rig's turn about the vertical.
 pub fn generate(pair_seed: u64, baseline: f64, max_yaw: f64) -> (Scene, Rig) {
@@ -27,22 +31,55 @@ pub fn generate_with(pair_seed: u64, baseline: f64, max_yaw: f64, plan: &Plan) -
         placer.furnish();
         (placer.objects, placer.lights)
     };
-    if lights.is_empty() {
-        // Every space refused a fixture (tiny spaces): hang one above the rig.
-        let p = rig.top() + DVec3::Z * 0.3;
+    let mut shell = shell;
+    let ambient = if plan.open {
+        // The sky, one material for every open top, and the sun far above.
+        materials.push(materials::sky(&mut rng));
+        let sky = (materials.len() - 1) as u16;
+        for s in shell.spaces.iter_mut().filter(|s| s.open_top) {
+            s.materials[CEILING] = sky;
+        }
+        let elevation = uniform(&mut rng, 0.25, 1.4);
+        let azimuth = uniform(&mut rng, -std::f64::consts::PI, std::f64::consts::PI);
+        let toward = DVec3::new(
+            elevation.cos() * azimuth.cos(),
+            elevation.cos() * azimuth.sin(),
+            elevation.sin(),
+        );
+        let centre = rig.bottom + toward * SUN_DISTANCE;
+        // The sun's disc is half a degree wide: soft shadow edges a few centimetres wide.
+        let across = toward.cross(DVec3::Z).normalize_or(DVec3::X);
+        let up = across.cross(toward);
+        let r = SUN_DISTANCE * 0.0044;
+        let points = [(-1.0, -1.0), (1.0, 1.0), (1.0, -1.0), (-1.0, 1.0)]
+            .map(|(a, b)| centre + across * (a * r) + up * (b * r));
+        let irradiance = log_uniform(&mut rng, 2.0, 8.0);
+        let warm = Vec3::new(1.0, 0.95, 0.85) + Vec3::splat(normal(&mut rng) as f32 * 0.03);
         lights.push(Light {
-            points: [p; 4],
-            intensity: Vec3::splat(4.0),
+            points,
+            intensity: warm * (irradiance * SUN_DISTANCE * SUN_DISTANCE) as f32,
+            far: true,
         });
-    }
-    // Ambient as a share of a typical light's irradiance across a room: from moody to flat.
-    let room_height = shell.spaces[0].size().z;
-    let typical = lights
-        .iter()
-        .map(|l| l.intensity / (room_height * room_height) as f32)
-        .fold(Vec3::ZERO, |a, b| a + b)
-        / lights.len() as f32;
-    let ambient = typical * uniform(&mut rng, 0.05, 0.45) as f32;
+        Vec3::new(0.8, 0.9, 1.1) * (irradiance * uniform(&mut rng, 0.1, 0.5)) as f32
+    } else {
+        if lights.is_empty() {
+            // Every space refused a fixture (tiny spaces): hang one above the rig.
+            let p = rig.top() + DVec3::Z * 0.3;
+            lights.push(Light {
+                points: [p; 4],
+                intensity: Vec3::splat(4.0),
+                far: false,
+            });
+        }
+        // Ambient as a share of a typical light's irradiance across a room: from moody to flat.
+        let room_height = shell.spaces[0].size().z;
+        let typical = lights
+            .iter()
+            .map(|l| l.intensity / (room_height * room_height) as f32)
+            .fold(Vec3::ZERO, |a, b| a + b)
+            / lights.len() as f32;
+        typical * uniform(&mut rng, 0.05, 0.45) as f32
+    };
     (
         Scene {
             shell,

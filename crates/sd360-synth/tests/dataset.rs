@@ -179,6 +179,19 @@ fn photographic_splits_record_their_textures_and_refuse_other_ones() {
         (Some(6), Some(3))
     );
     let digest = meta["texture_digest"].as_str().unwrap().to_string();
+    // Every pair has its mask: 255 wherever the disparity is valid (and on the sky, where it is 0).
+    for n in 0..2 {
+        let p = PairPaths::new(&split, n).with_mask(&split, n);
+        assert!(p.complete());
+        let mask = image::open(p.valid_up.as_ref().unwrap())
+            .unwrap()
+            .to_luma8();
+        let disp = read_npy(&p.disp_up);
+        for (m, d) in mask.pixels().zip(disp.iter()) {
+            assert!(m.0[0] == 255 || m.0[0] == 0);
+            assert!(*d == 0.0 || m.0[0] == 255);
+        }
+    }
     // The same textures resume; other textures, or none, would mix two datasets.
     render_dataset(&cfg, dir.path(), 2, &|_| {}).unwrap();
     let other = SynthConfig {

@@ -26,7 +26,7 @@ fn eq1_applied_to_the_disparity_gives_the_depth() {
         let pair = render_pair(&c, 0);
         let eq = Equirect::new(pair.height, pair.width);
         let crop = pair.height / 20; // 5 % of the rows at each pole, as the evaluation crops
-        let (mut checked, mut worst) = (0usize, 0f64);
+        let (mut checked, mut worst, mut sky) = (0usize, 0f64, 0usize);
         for r in crop..pair.height - crop {
             let theta = eq.theta(r as f64);
             for col in 0..pair.width {
@@ -38,6 +38,9 @@ fn eq1_applied_to_the_disparity_gives_the_depth() {
                     z > 0.0,
                     "pixel ({r}, {col}): valid in one map only"
                 );
+                // The mask holds where the disparity does, and on the sky (disparity 0).
+                assert!(d == 0.0 || pair.valid[i] == 255);
+                sky += (d == 0.0 && pair.valid[i] == 255) as usize;
                 if d > 0.0 {
                     let err = (disparity_to_depth(theta, d, c.baseline) - z).abs() / z;
                     worst = worst.max(err);
@@ -47,8 +50,8 @@ fn eq1_applied_to_the_disparity_gives_the_depth() {
         }
         let rows = pair.height - 2 * crop;
         assert!(
-            checked > rows * pair.width * 99 / 100,
-            "only {checked} valid pixels"
+            checked + sky > rows * pair.width * 99 / 100,
+            "only {checked} valid pixels and {sky} of sky"
         );
         assert!(
             worst < 1e-4,
@@ -221,4 +224,36 @@ fn camera_effects_change_the_images_never_the_ground_truth() {
         assert!(scene_of(&plain, 0).1.bottom_rotation.is_none());
     }
     assert!(misaligned > 0, "no misaligned rig in 12 pairs");
+}
+
+#[test]
+fn courtyards_see_the_sky_at_a_valid_disparity_of_zero() {
+    use sd360_synth::layout::Plan;
+    use sd360_synth::render::render_scene;
+    let c = common::photo_cfg(64, 3);
+    let mut seen = 0;
+    for seed in 0..6u64 {
+        let (scene, rig) = sd360_synth::world::generate_with(seed, 0.2, 3.0, &Plan::COURTYARD);
+        assert!(scene.lights.iter().any(|l| l.far), "no sun");
+        let pair = render_scene(&scene, &rig, &c, seed);
+        let w = pair.width;
+        // Straight up from a courtyard: the sky, valid, disparity and depth 0.
+        for col in 0..w {
+            assert_eq!(pair.valid[col], 255, "seed {seed} column {col}");
+            assert_eq!((pair.disparity[col], pair.depth[col]), (0.0, 0.0));
+        }
+        let sky = pair
+            .valid
+            .iter()
+            .zip(&pair.disparity)
+            .filter(|(v, d)| **v == 255 && **d == 0.0);
+        seen += sky.count();
+        // The sky is bright: the top rows outshine the floor's average by far.
+        let mean = |rows: std::ops::Range<usize>| {
+            let px = &pair.top[rows.start * w * 3..rows.end * w * 3];
+            px.iter().map(|&v| v as f64).sum::<f64>() / px.len() as f64
+        };
+        assert!(mean(0..4) > 100.0, "seed {seed}: sky mean {}", mean(0..4));
+    }
+    assert!(seen > 6 * 64 * 128 / 20);
 }
