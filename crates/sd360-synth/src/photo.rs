@@ -222,6 +222,30 @@ pub fn apply(scene: &mut Scene, photo: &Photographic, rng: &mut SceneRng) {
     }
     // From dark rooms lit by one lamp to flat daylight; the camera's auto-exposure follows.
     scene.ambient *= log_uniform(rng, 0.1, 2.0) as f32;
+    // In place of a traced bounce: the light the room sends back is coloured by what it is made
+    // of (a red room fills its shadows with red), the average albedo of its walls, floors and
+    // ceilings weighted by their area, normalised so the brightness stays the one drawn above.
+    let mut bounce = Vec3::ZERO;
+    for s in &scene.shell.spaces {
+        let size = s.size();
+        let areas = [
+            size.y * size.z,
+            size.y * size.z,
+            size.x * size.z,
+            size.x * size.z,
+        ];
+        let faces = areas.into_iter().chain([size.x * size.y; 2]);
+        for (face, area) in faces.enumerate() {
+            let m = &scene.materials[s.materials[face] as usize];
+            if m.emission == 0.0 {
+                bounce += m.mean_albedo(lib) * area as f32;
+            }
+        }
+    }
+    let luma = bounce.dot(Vec3::new(0.2126, 0.7152, 0.0722));
+    if luma > 0.0 {
+        scene.ambient *= bounce / luma;
+    }
     let contrast = log_uniform(rng, 0.6, 2.5) as f32;
     for l in &mut scene.lights {
         l.intensity *= contrast;

@@ -113,6 +113,15 @@ impl Material {
         }
     }
 
+    /// Average albedo over the surface (a photograph's mean colour times its tint).
+    pub fn mean_albedo(&self, lib: &crate::texture_library::TextureLibrary) -> Vec3 {
+        match self.pattern {
+            Pattern::Image { texture, .. } => lib.textures[texture as usize].mean * self.a,
+            Pattern::Plain => self.a,
+            _ => (self.a + self.b) * 0.5,
+        }
+    }
+
     /// Albedo at surface coordinates `uv` (metres) of point `p`, for a pixel footprint of
     /// `footprint` metres on the surface.
     pub fn albedo(&self, uv: DVec2, p: DVec3, footprint: f64) -> Vec3 {
