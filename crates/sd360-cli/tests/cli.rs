@@ -90,3 +90,39 @@ fn errors_are_one_line_and_leave_no_output() {
     assert!(stderr(&o).contains("2x1") && stderr(&o).contains("16x8"), "{}", stderr(&o));
     assert!(!ply.exists());
 }
+
+#[test]
+fn synth_renders_photographic_pairs_from_a_folder_and_refuses_one_without_images() {
+    let dir = tempfile::tempdir().unwrap();
+    let tex = dir.path().join("tex");
+    std::fs::create_dir(&tex).unwrap();
+    for (k, name) in ["a.png", "b.png"].iter().enumerate() {
+        let rgb: Vec<u8> = (0..64 * 64 * 3).map(|i| ((i * (7 + k)) % 251) as u8).collect();
+        sd360_core::io::color::write_rgb8_png(&tex.join(name), 64, 64, &rgb).unwrap();
+    }
+    let out = dir.path().join("d");
+    let (o_s, t_s) = (out.to_str().unwrap(), tex.to_str().unwrap());
+    let o = sd360(&["synth", "--out", o_s, "--count", "2", "--height", "32", "--textures", t_s]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(stderr(&o).contains("2 textures"), "{}", stderr(&o));
+    let meta = std::fs::read_to_string(out.join("train/meta.json")).unwrap();
+    assert!(meta.contains("\"style\": \"photographic\""), "{meta}");
+    assert!(out.join("train/valid_up/1.png").is_file());
+
+    let empty = dir.path().join("empty");
+    std::fs::create_dir(&empty).unwrap();
+    let out2 = dir.path().join("d2");
+    let o = sd360(&[
+        "synth", "--out", out2.to_str().unwrap(), "--count", "1", "--height", "32", "--textures",
+        empty.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = stderr(&o);
+    assert_eq!(e.trim_end().lines().count(), 1, "{e}");
+    assert!(e.contains("no usable texture") && e.contains("empty"), "{e}");
+    assert!(!out2.exists(), "nothing may be written before the textures load");
+
+    // Pictures and furniture belong to the photographic style.
+    let o = sd360(&["synth", "--out", o_s, "--count", "1", "--pictures", t_s]);
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+}

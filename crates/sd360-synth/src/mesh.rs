@@ -45,6 +45,16 @@ struct Node {
     count: u32,
 }
 
+impl Node {
+    /// A node before the build fills it in.
+    const EMPTY: Node = Node {
+        min: [0.0; 3],
+        max: [0.0; 3],
+        first: 0,
+        count: 0,
+    };
+}
+
 #[derive(Debug, Clone)]
 pub struct Mesh {
     pub name: String,
@@ -178,12 +188,7 @@ impl Mesh {
         let mut nodes = Vec::with_capacity(2 * n / LEAF + 1);
         // (node index, range) still to split.
         let mut stack = vec![(0usize, 0usize, n)];
-        nodes.push(Node {
-            min: [0.0; 3],
-            max: [0.0; 3],
-            first: 0,
-            count: 0,
-        });
+        nodes.push(Node::EMPTY);
         while let Some((node, start, end)) = stack.pop() {
             let (mut lo, mut hi) = (DVec3::splat(f64::MAX), DVec3::splat(f64::MIN));
             for &t in &order[start..end] {
@@ -208,20 +213,8 @@ impl Mesh {
                 centroids[a][axis].total_cmp(&centroids[b][axis])
             });
             let left = nodes.len();
-            nodes.push(Node {
-                min: [0.0; 3],
-                max: [0.0; 3],
-                first: 0,
-                count: 0,
-            });
-            let right = nodes.len();
-            nodes.push(Node {
-                min: [0.0; 3],
-                max: [0.0; 3],
-                first: 0,
-                count: 0,
-            });
-            debug_assert_eq!(left, right - 1);
+            nodes.extend([Node::EMPTY; 2]);
+            let right = left + 1;
             nodes[node].first = right as u32;
             stack.push((left, start, mid));
             stack.push((right, mid, end));

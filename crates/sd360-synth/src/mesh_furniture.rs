@@ -81,27 +81,12 @@ pub fn place(
             m.gloss = mm.gloss;
             m.shininess = mm.shininess;
             if let Some(t) = mm.library_texture {
-                let tile = mesh.uv_metres * scale;
-                m.pattern = Pattern::Image {
-                    texture: t,
-                    tile: DVec2::splat(tile),
-                    offset: DVec2::ZERO,
-                    wrap: true,
-                };
-                m.a = glam::Vec3::ONE;
-                m.b = mm.kd;
+                photograph(&mut m, t, mesh.uv_metres * scale, mm.kd);
             } else if recolour && chance(rng, 0.5) {
                 // Catalogue colours are flat: some parts get a photograph instead.
                 let t = photo.any(rng);
-                let s = log_uniform(rng, 0.2, 1.0);
-                m.pattern = Pattern::Image {
-                    texture: t,
-                    tile: DVec2::splat(s),
-                    offset: DVec2::ZERO,
-                    wrap: true,
-                };
-                m.a = glam::Vec3::ONE;
-                m.b = photo.library.textures[t as usize].mean;
+                let mean = photo.library.textures[t as usize].mean;
+                photograph(&mut m, t, log_uniform(rng, 0.2, 1.0), mean);
             }
             scene.materials.push(m);
         }
@@ -116,4 +101,16 @@ pub fn place(
         placed += 1;
     }
     placed
+}
+
+/// Puts library texture `t` on `m`, `tile` metres per repeat; `mean` is its average albedo.
+fn photograph(m: &mut Material, t: u32, tile: f64, mean: glam::Vec3) {
+    m.pattern = Pattern::Image {
+        texture: t,
+        tile: DVec2::splat(tile),
+        offset: DVec2::ZERO,
+        wrap: true,
+    };
+    m.a = glam::Vec3::ONE;
+    m.b = mean;
 }

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Issue 16's retraining at 256 rows on the photographic renders, starting from the shipped default
+# model (imported from its ONNX, folded BatchNorms re-estimated), resuming from
+# runs/photo256/last.pt when it exists. Renders missing data first (scripts/render_photo.sh).
+# Everything it writes is git-ignored (data/, runs/). Run it in the background:
+#   nohup bash scripts/train_photo.sh 7000 > runs/photo256.log 2>&1 &
+# SIGTERM (to this script or to runs/train_photo.pid) stops it cleanly at the next step.
+#
+# Budget: 40,000 samples = 20,000 steps of 2 (10 epochs of 4,000 rooms). SPEC's recipe spends
+# 80 % of its epochs at lr 1e-3 and 20 % at 1e-4: the drop falls at epoch 8.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+budget=${1:-7000}   # seconds of training in this invocation
+threads=${TRAIN_THREADS:-$(nproc)}
+train_count=${PHOTO_TRAIN:-4000}
+data=data/photo256
+have=$(find "$data/train/valid_up" -name '*.png' 2>/dev/null | wc -l)
+if [ "$have" -lt "$train_count" ] || [ ! -d "$data/val" ]; then
+  PHOTO_TRAIN=$train_count bash scripts/render_photo.sh
+fi
+mkdir -p runs
+cd python-export
+PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --data "../$data" \
+  --out ../runs/photo256 \
+  --dataset-name "sd360-synth photographic v1, 256x512, seed 2027, $train_count rooms" \
+  --init-weights ../models/sd360-default.onnx \
+  --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
+  --epochs 10 --lr-decay-epoch 8 --total-steps 20000 --lcv-freeze-epochs 0 \
+  --val-limit 16 --val-every-steps 250 --checkpoint-every-steps 50 \
+  --time-budget "$budget" --no-progress &
+trainer=$!
+echo "$trainer" > ../runs/train_photo.pid
+trap 'kill -TERM "$trainer"' TERM INT
+wait "$trainer" || wait "$trainer"
