@@ -80,6 +80,14 @@ impl Plan {
         height: (3.0, 12.0),
         open: true,
     };
+    /// A stairwell: high enough for a flight of stairs up to a landing.
+    pub const STAIRWELL: Plan = Plan {
+        width: (3.5, 9.0),
+        depth: (5.0, 12.0),
+        aspect: 3.0,
+        height: (4.5, 8.0),
+        open: false,
+    };
     pub const OPEN_PLAN: Plan = Plan {
         width: (10.0, 25.0),
         depth: (8.0, 20.0),
@@ -324,6 +332,7 @@ mod plan_tests {
             Plan::CORRIDOR,
             Plan::OPEN_PLAN,
             Plan::COURTYARD,
+            Plan::STAIRWELL,
         ] {
             for seed in 0..50 {
                 let mut mats = Vec::new();

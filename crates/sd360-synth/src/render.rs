@@ -60,9 +60,16 @@ pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
                 Plan::CORRIDOR,
                 Plan::OPEN_PLAN,
                 Plan::COURTYARD,
+                Plan::STAIRWELL,
             ];
-            let kind = weighted(&mut stream(seed, 13), &[0.5, 0.13, 0.13, 0.12, 0.12]);
-            generate_with(seed, cfg.baseline, yaw, &plans[kind])
+            let kind = weighted(&mut stream(seed, 13), &[0.45, 0.12, 0.12, 0.11, 0.11, 0.09]);
+            let (mut scene, rig) = generate_with(seed, cfg.baseline, yaw, &plans[kind]);
+            if plans[kind] == Plan::STAIRWELL {
+                if let Some(photo) = &cfg.photo {
+                    crate::stairs::add(&mut scene, &rig, photo, &mut stream(seed, 15));
+                }
+            }
+            (scene, rig)
         }
     };
     if let Some(photo) = &cfg.photo {
