@@ -11,6 +11,10 @@ these tamed weights, so every metric must agree to REL = 1e-3 relative (measured
 printed with -s). Where the sizes differ, the two resize the images differently (PIL bilinear on
 8-bit images against sd360's float triangle filter), so that case gets RESIZED_REL
 (measured: about 1e-2).
+
+With `valid_up` masks (written here in the three PNG modes the trainer accepts, grey levels on
+both sides of its threshold, NaN / infinite / negative ground truth under the mask) both count
+the same pixels, at the file's size and resized.
 """
 import json
 import math
@@ -20,6 +24,7 @@ import sys
 
 import numpy as np
 import pytest
+from PIL import Image
 
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "python-export"))
@@ -75,8 +80,10 @@ def python_eval(model, onnx_path, root, limit=None):
         s = ds[i]
         disp = predict(model, s["top"][None], s["bottom"][None], s["polar"][None], pad, bf16=False)
         gt = s["disparity"].numpy()
-        per[name] = {**image_metrics(disp[0].numpy(), gt, baseline, MAX_DISP),
-                     "disparity_pixels": int(((gt > 0) & (gt < MAX_DISP)).sum())}
+        valid = s["valid"].numpy() if ds.has_masks else None
+        counted = (gt > 0) & (gt < MAX_DISP) if valid is None else valid & (gt >= 0) & (gt < MAX_DISP)
+        per[name] = {**image_metrics(disp[0].numpy(), gt, baseline, MAX_DISP, valid=valid),
+                     "disparity_pixels": int(counted.sum())}
     overall = evaluate(model, ds, torch.device("cpu"), pad, False, baseline, progress=False)
     return per, overall
 
@@ -122,7 +129,7 @@ def test_eval_matches_the_trainers_validation(sd360, model, dataset, tmp_path):
     assert overall["images"] == 3 and report["overall"]["images_per_metric"]["disp_mae"] == 3
     ev = report["evaluation"]
     assert ev["resolution"] == list(FIXTURE_HW) and not ev["resized"] and ev["pad_columns"] == 0
-    assert ev["depth_crop_rows"] == 3 and ev["precision"] == "fp32"
+    assert ev["depth_crop_rows"] == 3 and ev["precision"] == "fp32" and not ev["masks"]
     assert report["model"]["trained_size"] == list(FIXTURE_HW)
     assert "tract" in report["backend"]
     assert report["timing"]["pairs"] == 4 and report["timing"]["median_s_per_pair"] > 0
@@ -164,6 +171,60 @@ def test_other_sizes_are_resized_like_the_trainer(sd360, model, tmp_path):
     # the images differ by the resampling filters' round-off, hence the looser tolerance.
     worst = compare(report, per, overall, RESIZED_REL)
     print(f"\nsd360 eval vs PyTorch (128-row data, 64-row model): worst relative difference {worst:.2g}")
+
+
+def write_masks(root, seed=0):
+    """valid_up masks for every sample of root/test: 90 % of the positive disparities valid, half
+    the zeros (as sky), in modes "L" (grey 0/127 against 128/255), "1" and "P" (a 2-bit palette of
+    lumas 29/127 against 150/128) in turn."""
+    split = root / "test"
+    (split / "valid_up").mkdir()
+    rng = np.random.default_rng(seed)
+    names = sorted((p.stem for p in (split / "disp_up").glob("*.npy")), key=lambda n: (len(n), n))
+    for k, name in enumerate(names):
+        gt = np.load(split / "disp_up" / f"{name}.npy")
+        valid = np.where(gt > 0, rng.random(gt.shape) > 0.1, rng.random(gt.shape) < 0.5)
+        valid |= ~np.isfinite(gt) | (gt < 0)  # marked valid, excluded by 0 <= gt < 68 all the same
+        pick = lambda yes, no: np.where(valid, rng.choice(yes, gt.shape), rng.choice(no, gt.shape)).astype(np.uint8)
+        mode = ("L", "1", "P")[k % 3]
+        if mode == "L":
+            img = Image.fromarray(pick([128, 255], [0, 127]), "L")
+        elif mode == "1":
+            img = Image.fromarray(valid)
+        else:
+            img = Image.fromarray(pick([1, 3], [0, 2]), "P")
+            img.putpalette([0, 0, 255, 0, 255, 0, 127, 127, 127, 128, 128, 128])
+        img.save(split / "valid_up" / f"{name}.png")
+        assert Image.open(split / "valid_up" / f"{name}.png").mode == mode
+
+
+@pytest.mark.parametrize("height", [64, 128])
+def test_valid_up_masks_agree(sd360, model, dataset, tmp_path, height):
+    if height == 64:
+        root = tmp_path / "masked"
+        shutil.copytree(dataset, root)
+        disp = root / "test" / "disp_up" / "1.npy"
+        gt = np.load(disp)
+        gt[5, 10:14] = [np.nan, np.inf, -1.0, -np.inf]
+        np.save(disp, gt)
+    else:
+        root = render(sd360, tmp_path / "big", 128, 2)
+    write_masks(root)
+    report, _, stdout = run_eval(sd360, TINY, root, tmp_path)
+    assert report["evaluation"]["masks"] and "valid_up masks" in stdout
+    per, overall = python_eval(model, TINY, root)
+    worst = compare(report, per, overall, REL if height == 64 else RESIZED_REL)
+    print(f"\nsd360 eval vs PyTorch (valid_up masks, {height}-row data): worst relative difference {worst:.2g}")
+    if height == 64:
+        # The sample without valid disparities has masked sky: disparity defined, depth not.
+        assert report["images"][3]["disp_mae"] is not None and report["images"][3]["depth_mae"] is None
+        assert report["overall"]["images_per_metric"] == {"disp_mae": 4, "disp_rmse": 4, "depth_mae": 3,
+                                                           "depth_rmse": 3}
+    # Without the folder the counts go back to 0 < gt < 68: the masks were what made them.
+    (root / "test" / "valid_up").rename(root / "test" / "valid_up.off")
+    plain, _, _ = run_eval(sd360, TINY, root, tmp_path)
+    assert not plain["evaluation"]["masks"]
+    assert all(a["disparity_pixels"] != b["disparity_pixels"] for a, b in zip(report["images"], plain["images"]))
 
 
 @pytest.mark.parametrize("backend", ["cpu", "gpu"])

@@ -42,12 +42,14 @@ sd360 pointcloud depth.npy -o cloud.ply --ascii --max-range 10 --pole-crop 0.05"
 sd360 eval --data data/synth/val --model my.onnx --limit 50 --csv per_image.csv --error-maps errors/\n\n\
 The dataset is in the paper's layout: <DATA>/<SPLIT>/image_up/<n>.png, image_down/<n>.png,\n\
 disp_up/<n>.npy (float disparity in degrees of the top view, 0 = invalid); DATA may be the split\n\
-folder itself. Metrics (SPEC section 5): disparity MAE/RMSE in degrees over 0 < gt < 68, depth\n\
-MAE/RMSE in metres (Eq. 1, the model's baseline) over positive gt depth with round(0.05 H) rows\n\
-dropped at each pole; overall figures are means of the per-image figures. They are computed at the\n\
-model's trained size (other sizes are resized, ground truth by nearest neighbour), with the\n\
-model's wrap padding: the numbers of `python -m sd360_torch eval` and of the trainer's\n\
-validation for the same weights (fp32).")]
+folder itself. A split may have valid_up/<n>.png masks (8-bit grey, 255 = valid; then one for\n\
+every sample), as sd360 synth's photographic splits do, so that sky at disparity 0 counts.\n\
+Metrics (SPEC section 5): disparity MAE/RMSE in degrees over 0 < gt < 68 (with masks: masked\n\
+pixels with 0 <= gt < 68), depth MAE/RMSE in metres (Eq. 1, the model's baseline) over positive gt\n\
+depth (and masked) with round(0.05 H) rows dropped at each pole; overall figures are means of the\n\
+per-image figures. They are computed at the model's trained size (other sizes are resized, ground\n\
+truth and masks by nearest neighbour), with the model's wrap padding: the numbers of\n\
+`python -m sd360_torch eval` and of the trainer's validation for the same weights (fp32).")]
     Eval(EvalArgs),
     /// Time inference per pair (network and whole pipeline) against PyTorch and onnxruntime.
     #[command(after_help = "Examples:\n  sd360 bench\n  \

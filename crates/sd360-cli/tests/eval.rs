@@ -1,5 +1,5 @@
 //! `sd360 eval` through the CLI on a small `sd360 synth` dataset and the fixture model: the report
-//! and CSV, `--limit`, the split folder given directly, error maps, and bad input.
+//! and CSV, `--limit`, the split folder given directly, error maps, `valid_up` masks, and bad input.
 //! (Agreement with the Python trainer's numbers is tests/python/test_eval.py.)
 
 use sd360_core::serde_json::{self, Value};
@@ -97,6 +97,7 @@ fn report_csv_and_error_maps_are_written_and_well_formed() {
     assert_eq!(j["model"]["trained_size"], serde_json::json!([64, 128]));
     assert!(j["backend"].as_str().unwrap().contains("tract"));
     assert_eq!(j["evaluation"]["resized"], false);
+    assert_eq!(j["evaluation"]["masks"], false, "procedural splits have no valid_up");
     assert_eq!(j["evaluation"]["depth_crop_rows"], 3);
     assert_eq!(j["evaluation"]["baseline_m"], 0.2);
     assert!(j["provenance"]["created_utc"].as_str().unwrap().ends_with('Z'));
@@ -151,6 +152,45 @@ fn the_split_folder_itself_gives_the_same_numbers() {
     // The split folder asked for as another split is ambiguous.
     let e = fails(&sd360(&eval_args(&split, &m, &["--split", "val"])));
     assert!(e.contains("split folder") && e.contains("\"val\""), "{e}");
+}
+
+#[test]
+fn valid_up_masks_are_used_reported_and_must_be_complete() {
+    use sd360_core::eval::dataset::{read_ground_truth, write_valid_mask};
+    use sd360_core::eval::ValidMask;
+    let tmp = tempfile::tempdir().unwrap();
+    let data = copy_dataset(tmp.path());
+    let split = data.join("test");
+    // Every pixel marked valid: disparity then also counts the zeros, depth is unchanged.
+    std::fs::create_dir(split.join("valid_up")).unwrap();
+    let mut below_max = Vec::new();
+    for n in ["0", "1", "2"] {
+        let gt = read_ground_truth(&split.join(format!("disp_up/{n}.npy"))).unwrap();
+        below_max.push(gt.data.iter().filter(|&&g| g < 68.0).count() as u64);
+        let all = ValidMask::new(gt.height, gt.width, vec![true; gt.data.len()]);
+        write_valid_mask(&split.join(format!("valid_up/{n}.png")), &all).unwrap();
+    }
+    let (m, d) = (tiny(), data.to_str().unwrap().to_owned());
+    let (masked, plain) = (tmp.path().join("masked.json"), tmp.path().join("plain.json"));
+    let stdout = ok(&sd360(&eval_args(&d, &m, &["--report", masked.to_str().unwrap()])));
+    assert!(stdout.contains("valid_up masks"), "{stdout}");
+    let root = dataset().to_str().unwrap().to_owned();
+    ok(&sd360(&eval_args(&root, &m, &["--report", plain.to_str().unwrap()])));
+    let read = |p: &Path| -> Value { serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap() };
+    let (masked, plain) = (read(&masked), read(&plain));
+    assert_eq!(masked["evaluation"]["masks"], true);
+    assert!(masked["evaluation"]["valid_pixels"].as_str().unwrap().contains("0 <= gt < 68"));
+    for (i, n) in below_max.iter().enumerate() {
+        let (a, b) = (&masked["images"][i], &plain["images"][i]);
+        assert_eq!(a["disparity_pixels"].as_u64(), Some(*n));
+        assert!(b["disparity_pixels"].as_u64().unwrap() <= *n);
+        assert_eq!(a["depth_pixels"], b["depth_pixels"]);
+        assert_eq!(a["depth_mae"], b["depth_mae"]);
+    }
+    // A partial folder is refused, naming the missing mask.
+    std::fs::remove_file(split.join("valid_up/2.png")).unwrap();
+    let e = fails(&sd360(&eval_args(&d, &m, &[])));
+    assert!(e.contains("valid_up/2.png") && e.contains("not found"), "{e}");
 }
 
 #[test]

@@ -121,7 +121,7 @@ fn run(a: &EvalArgs, estimator: &mut Estimator, dataset: &Dataset, baseline: f64
             let r = eval::evaluate_sample(estimator, sample, baseline)?;
             if let Some(dir) = &a.error_maps {
                 let path = dir.join(format!("{}.disp_error.png", sample.name));
-                eval::write_error_map(&path, &r.prediction, &r.ground_truth, a.error_max)?;
+                eval::write_error_map(&path, &r.prediction, &r.ground_truth, r.valid.as_ref(), a.error_max)?;
             }
             evaluation.add(&r);
             bar.inc(1);
@@ -158,6 +158,9 @@ fn print_summary(a: &EvalArgs, r: &Report) {
         s.pad_columns,
         s.baseline_m
     );
+    if s.masks {
+        println!("valid pixels: the split's valid_up masks ({})", s.valid_pixels);
+    }
     let name_width = r.images.iter().map(|i| i.name.chars().count()).max().unwrap_or(0).clamp(10, 40);
     println!(
         "{:<name_width$} {:>13} {:>13} {:>13} {:>13} {:>9}",

@@ -166,6 +166,10 @@ pub struct Settings {
     pub depth_crop_fraction: f64,
     /// Rows dropped at each pole for the depth metrics.
     pub depth_crop_rows: usize,
+    /// Whether the split's `valid_up` masks chose the pixels that count (as in the trainer).
+    pub masks: bool,
+    /// Which pixels each metric counts.
+    pub valid_pixels: &'static str,
     pub precision: &'static str,
     /// The Python evaluation of the same weights that gives the same numbers (up to fp32
     /// round-off), when there is one.
@@ -189,9 +193,10 @@ impl Settings {
         let resized = !other.is_empty();
         let resize_note = resized.then(|| {
             format!(
-                "images of {} resized to the model's {w}x{h} (triangle filter), ground truth by \
+                "images of {} resized to the model's {w}x{h} (triangle filter), ground truth{} by \
                  nearest neighbour; metrics at {w}x{h}, as the trainer's validation computes them",
-                other.join(", ")
+                other.join(", "),
+                if dataset.masks { " and valid_up masks" } else { "" }
             )
         });
         // Python takes the dataset root and the split's name.
@@ -222,9 +227,21 @@ impl Settings {
             max_disparity_deg: MAX_DISPARITY_DEG,
             depth_crop_fraction: CROP_FRACTION,
             depth_crop_rows: crop_rows(h),
+            masks: dataset.masks,
+            valid_pixels: valid_pixels(dataset.masks),
             precision: "fp32",
             python_equivalent,
         }
+    }
+}
+
+/// The rule of [`super::metrics::disparity_valid`] and the depth metrics, in words.
+pub fn valid_pixels(masks: bool) -> &'static str {
+    if masks {
+        "disparity: inside the valid_up mask with 0 <= gt < 68 (sky at 0 counts); depth: inside \
+         the mask with a positive ground-truth depth, pole rows cropped"
+    } else {
+        "disparity: 0 < gt < 68; depth: positive ground-truth depth, pole rows cropped"
     }
 }
 
