@@ -7,7 +7,7 @@ use crate::primitives::Shape;
 use crate::rig::{Rig, RIG_CLEARANCE};
 use crate::rng::{chance, int, log_uniform, uniform, weighted, SceneRng};
 use crate::scene::{Object, Scene};
-use crate::shell::SpaceKind;
+use crate::shell::{Space, SpaceKind};
 use crate::textures::{Material, Pattern, Role};
 use glam::{DVec2, DVec3};
 use std::f64::consts::{FRAC_PI_2, PI};
@@ -49,26 +49,38 @@ pub fn place(
         let scale = log_uniform(rng, 0.85, 1.15);
         let half = mesh.size * (scale * 0.5);
         let space = scene.shell.spaces[spaces[weighted(rng, &areas)]].clone();
-        let yaw = if chance(rng, 0.6) {
-            int(rng, 0, 3) as f64 * FRAC_PI_2 + uniform(rng, -0.05, 0.05)
-        } else {
-            uniform(rng, -PI, PI)
-        };
-        let margin = half.x.hypot(half.y);
-        let size = space.size();
-        if size.x < 2.0 * margin || size.y < 2.0 * margin || size.z < 2.0 * half.z + 0.02 {
+        let turn = int(rng, 0, 3) as f64 * FRAC_PI_2 + uniform(rng, -0.05, 0.05);
+        let lights = (mesh.category == "Lights") as u8 as f64;
+        let spot = weighted(
+            rng,
+            &[0.35, 0.3, 0.2, 0.15 * lights, 0.4 * floating as u8 as f64],
+        );
+        let Some((centre, yaw)) = (match spot {
+            1 => against_wall(rng, &space, half),
+            2 => on_top(rng, scene, half),
+            _ => {
+                let margin = half.x.hypot(half.y);
+                let size = space.size();
+                if size.x < 2.0 * margin || size.y < 2.0 * margin || size.z < 2.0 * half.z + 0.02 {
+                    continue;
+                }
+                let x = uniform(rng, space.min.x + margin, space.max.x - margin);
+                let y = uniform(rng, space.min.y + margin, space.max.y - margin);
+                let z = match spot {
+                    3 => space.max.z - half.z - 0.001,
+                    4 => uniform(rng, space.min.z + half.z, space.max.z - half.z),
+                    _ => space.min.z + half.z + 0.001,
+                };
+                let yaw = if chance(rng, 0.6) {
+                    turn
+                } else {
+                    uniform(rng, -PI, PI)
+                };
+                Some((DVec3::new(x, y, z), yaw))
+            }
+        }) else {
             continue;
-        }
-        let x = uniform(rng, space.min.x + margin, space.max.x - margin);
-        let y = uniform(rng, space.min.y + margin, space.max.y - margin);
-        let z = if floating && chance(rng, 0.4) {
-            uniform(rng, space.min.z + half.z, space.max.z - half.z)
-        } else if mesh.category == "Lights" && chance(rng, 0.4) {
-            space.max.z - half.z - 0.001
-        } else {
-            space.min.z + half.z + 0.001
         };
-        let centre = DVec3::new(x, y, z);
         let shape = Shape::cuboid(centre, half, yaw);
         if !rig.clear_of(&shape, RIG_CLEARANCE) || !scene.shell.contains(centre, 0.0) {
             continue;
@@ -113,4 +125,171 @@ fn photograph(m: &mut Material, t: u32, tile: f64, mean: glam::Vec3) {
     };
     m.a = glam::Vec3::ONE;
     m.b = mean;
+}
+
+/// Against one of the space's walls, its back to it and its front (+y) into the room.
+fn against_wall(rng: &mut SceneRng, space: &Space, half: DVec3) -> Option<(DVec3, f64)> {
+    let side = int(rng, 0, 3);
+    let (axis, dir) = (side / 2, if side % 2 == 1 { 1.0 } else { -1.0 });
+    let along = 1 - axis;
+    let (lo, hi) = (space.min[along] + half.x, space.max[along] - half.x);
+    if hi <= lo || space.size()[axis] < 2.0 * half.y || space.size().z < 2.0 * half.z + 0.02 {
+        return None;
+    }
+    // The item's front (−sin yaw, cos yaw) must point away from the wall, along −dir on `axis`.
+    let mut inward = DVec2::ZERO;
+    inward[axis] = -dir;
+    let yaw = (-inward.x).atan2(inward.y);
+    let wall = if dir > 0.0 {
+        space.max[axis]
+    } else {
+        space.min[axis]
+    };
+    let mut c = DVec3::new(0.0, 0.0, space.min.z + half.z + 0.001);
+    c[along] = uniform(rng, lo, hi);
+    c[axis] = wall - dir * (half.y + 0.005);
+    Some((c, yaw))
+}
+
+/// On top of a box already in the scene (a table, a cabinet, a shelf board) whose top is at
+/// table height and wide enough, turned as it is.
+fn on_top(rng: &mut SceneRng, scene: &Scene, half: DVec3) -> Option<(DVec3, f64)> {
+    if half.z > 0.35 {
+        return None; // only small things stand on tables
+    }
+    let floor = scene.shell.spaces[0].min.z;
+    let tops: Vec<(DVec3, DVec3, f64, f64)> = scene
+        .objects
+        .iter()
+        .filter(|o| o.mesh.is_none())
+        .filter_map(|o| match o.shape {
+            Shape::Cuboid {
+                centre,
+                half: h,
+                cos,
+                sin,
+            } => Some((centre, h, cos, sin)),
+            _ => None,
+        })
+        .filter(|&(c, h, _, _)| {
+            let top = c.z + h.z - floor;
+            (0.35..=1.3).contains(&top) && h.x >= half.x && h.y >= half.y && h.z < 0.6
+        })
+        .collect();
+    if tops.is_empty() {
+        return None;
+    }
+    let (c, h, cos, sin) = tops[int(rng, 0, tops.len() - 1)];
+    let (dx, dy) = (
+        uniform(rng, -(h.x - half.x), h.x - half.x),
+        uniform(rng, -(h.y - half.y), h.y - half.y),
+    );
+    let centre = DVec3::new(
+        c.x + cos * dx - sin * dy,
+        c.y + sin * dx + cos * dy,
+        c.z + h.z + half.z + 0.001,
+    );
+    Some((centre, sin.atan2(cos)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mesh::{Mesh, MeshLibrary, MeshMaterial};
+    use crate::rng::stream;
+
+    /// A box mesh of the given size.
+    fn cube(size: [f32; 3], category: &str) -> Mesh {
+        let p: Vec<[f32; 3]> = (0..8u32)
+            .map(|i| [0, 1, 2].map(|a| if i >> a & 1 == 1 { size[a] } else { 0.0 }))
+            .collect();
+        let quads = [
+            [0, 1, 3, 2],
+            [4, 6, 7, 5],
+            [0, 4, 5, 1],
+            [2, 3, 7, 6],
+            [0, 2, 6, 4],
+            [1, 5, 7, 3],
+        ];
+        let t: Vec<[u32; 3]> = quads
+            .iter()
+            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
+            .collect();
+        let n = t.len();
+        let m = MeshMaterial {
+            kd: glam::Vec3::ONE,
+            texture: None,
+            library_texture: None,
+            gloss: 0.0,
+            shininess: 1.0,
+        };
+        Mesh::new(
+            "cube".into(),
+            category.into(),
+            p,
+            Vec::new(),
+            t,
+            vec![0; n],
+            vec![m],
+        )
+    }
+
+    #[test]
+    fn meshes_stand_on_floors_against_walls_and_on_tables() {
+        let lib = MeshLibrary {
+            meshes: vec![
+                cube([0.8, 0.5, 0.9], "Living room"),
+                cube([0.2, 0.15, 0.25], "Kitchen"),
+            ],
+            skipped: Vec::new(),
+            digest: 1,
+        };
+        let photo = Photographic::new(crate::photo::tests::tiny_library(2, [99, 99, 99]), None)
+            .with_furniture(lib);
+        let (mut walls, mut tables, mut floors) = (0, 0, 0);
+        for seed in 0..40 {
+            let (mut scene, rig) = crate::world::generate(seed, 0.2, 3.0);
+            let before = scene.objects.len();
+            let n = place(&mut scene, &rig, &photo, &mut stream(seed, 14), false);
+            let floor = scene.shell.spaces[0].min.z;
+            for o in &scene.objects[before..before + n] {
+                assert!(rig.clear_of(&o.shape, RIG_CLEARANCE * 0.999));
+                let Shape::Cuboid { centre, half, .. } = o.shape else {
+                    panic!("not a box")
+                };
+                assert!(scene.shell.contains(centre, 0.0));
+                let bottom = centre.z - half.z;
+                if (bottom - floor).abs() > 0.01 {
+                    // Not on the floor: on some other box's top.
+                    assert!(
+                        scene.objects[..before].iter().any(|b| match b.shape {
+                            Shape::Cuboid {
+                                centre: c, half: h, ..
+                            } => (c.z + h.z - bottom).abs() < 0.01,
+                            _ => false,
+                        }),
+                        "seed {seed}: floats at {bottom}"
+                    );
+                    tables += 1;
+                } else {
+                    let (lo, hi) = o.shape.footprint();
+                    let touches = scene.shell.spaces.iter().any(|s| {
+                        (lo.x - s.min.x).abs() < 0.02
+                            || (s.max.x - hi.x).abs() < 0.02
+                            || (lo.y - s.min.y).abs() < 0.02
+                            || (s.max.y - hi.y).abs() < 0.02
+                    });
+                    if touches {
+                        walls += 1;
+                    } else {
+                        floors += 1;
+                    }
+                }
+            }
+        }
+        assert!(
+            walls > 10 && tables > 5 && floors > 10,
+            "{walls} {tables} {floors}"
+        );
+    }
 }
