@@ -97,6 +97,16 @@ impl Plan {
     };
 }
 
+/// The photographic style's plans and how often each is drawn.
+pub const PHOTOGRAPHIC_PLANS: [(Plan, f64); 6] = [
+    (Plan::WIDE_ROOM, 0.45),
+    (Plan::HALL, 0.12),
+    (Plan::CORRIDOR, 0.12),
+    (Plan::OPEN_PLAN, 0.11),
+    (Plan::COURTYARD, 0.11),
+    (Plan::STAIRWELL, 0.09),
+];
+
 pub fn generate_shell(rng: &mut SceneRng, materials: &mut Vec<Material>, plan: &Plan) -> Shell {
     let w = log_uniform(rng, plan.width.0, plan.width.1);
     let d = log_uniform(rng, plan.depth.0, plan.depth.1)
@@ -326,14 +336,7 @@ mod plan_tests {
 
     #[test]
     fn every_plan_gives_closed_spaces_of_its_size() {
-        for plan in [
-            Plan::WIDE_ROOM,
-            Plan::HALL,
-            Plan::CORRIDOR,
-            Plan::OPEN_PLAN,
-            Plan::COURTYARD,
-            Plan::STAIRWELL,
-        ] {
+        for (plan, _) in PHOTOGRAPHIC_PLANS {
             for seed in 0..50 {
                 let mut mats = Vec::new();
                 let shell = generate_shell(&mut stream(seed, 1), &mut mats, &plan);

@@ -35,6 +35,19 @@ pub struct MeshMaterial {
     pub shininess: f32,
 }
 
+impl MeshMaterial {
+    /// A matte colour (linear RGB), optionally textured.
+    pub fn matte(kd: Vec3, texture: Option<Texture>) -> Self {
+        MeshMaterial {
+            kd,
+            texture,
+            library_texture: None,
+            gloss: 0.0,
+            shininess: 1.0,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy)]
 struct Node {
     min: [f32; 3],
@@ -151,6 +164,43 @@ impl Mesh {
         };
         mesh.build_bvh();
         mesh
+    }
+
+    /// A mesh of axis-aligned boxes `(min, max, material)`, with texture coordinates per face
+    /// corner: simple props, and meshes for tests.
+    pub fn from_boxes(
+        name: &str,
+        category: &str,
+        parts: &[(DVec3, DVec3, u16)],
+        materials: Vec<MeshMaterial>,
+    ) -> Self {
+        const QUADS: [[u32; 4]; 6] = [
+            [0, 1, 3, 2],
+            [4, 6, 7, 5],
+            [0, 4, 5, 1],
+            [2, 3, 7, 6],
+            [0, 2, 6, 4],
+            [1, 5, 7, 3],
+        ];
+        let (mut p, mut uv, mut t, mut m) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for &(lo, hi, mat) in parts {
+            let b = p.len() as u32;
+            for i in 0..8u32 {
+                let c = |bit: u32, a: f64, z: f64| if i & bit == 0 { a } else { z };
+                p.push([
+                    c(1, lo.x, hi.x) as f32,
+                    c(2, lo.y, hi.y) as f32,
+                    c(4, lo.z, hi.z) as f32,
+                ]);
+                uv.push([(i & 1) as f32, ((i >> 1) & 1) as f32]);
+            }
+            for q in QUADS {
+                t.push([b + q[0], b + q[1], b + q[2]]);
+                t.push([b + q[0], b + q[2], b + q[3]]);
+                m.extend([mat, mat]);
+            }
+        }
+        Mesh::new(name.into(), category.into(), p, uv, t, m, materials)
     }
 
     pub fn triangle_count(&self) -> usize {

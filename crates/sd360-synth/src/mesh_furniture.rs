@@ -199,37 +199,12 @@ mod tests {
     use crate::rng::stream;
 
     /// A box mesh of the given size.
-    fn cube(size: [f32; 3], category: &str) -> Mesh {
-        let p: Vec<[f32; 3]> = (0..8u32)
-            .map(|i| [0, 1, 2].map(|a| if i >> a & 1 == 1 { size[a] } else { 0.0 }))
-            .collect();
-        let quads = [
-            [0, 1, 3, 2],
-            [4, 6, 7, 5],
-            [0, 4, 5, 1],
-            [2, 3, 7, 6],
-            [0, 2, 6, 4],
-            [1, 5, 7, 3],
-        ];
-        let t: Vec<[u32; 3]> = quads
-            .iter()
-            .flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]])
-            .collect();
-        let n = t.len();
-        let m = MeshMaterial {
-            kd: glam::Vec3::ONE,
-            texture: None,
-            library_texture: None,
-            gloss: 0.0,
-            shininess: 1.0,
-        };
-        Mesh::new(
-            "cube".into(),
-            category.into(),
-            p,
-            Vec::new(),
-            t,
-            vec![0; n],
+    fn cube(size: [f64; 3], category: &str) -> Mesh {
+        let m = MeshMaterial::matte(glam::Vec3::ONE, None);
+        Mesh::from_boxes(
+            "cube",
+            category,
+            &[(DVec3::ZERO, DVec3::from(size), 0)],
             vec![m],
         )
     }

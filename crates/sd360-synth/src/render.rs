@@ -6,7 +6,7 @@ use crate::camera::{auto_exposure, develop, random_development, random_looks};
 use crate::clutter::CLUTTER_SHARE;
 use crate::config::SynthConfig;
 use crate::consumer::random_consumer;
-use crate::layout::Plan;
+use crate::layout::{Plan, PHOTOGRAPHIC_PLANS};
 use crate::primitives::Ray;
 use crate::rig::Rig;
 use crate::rng::{chance, uniform, weighted};
@@ -54,17 +54,10 @@ pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
         None => generate(seed, cfg.baseline, yaw),
         Some(_) => {
             // Photographs are taken in halls, corridors, offices and courtyards too.
-            let plans = [
-                Plan::WIDE_ROOM,
-                Plan::HALL,
-                Plan::CORRIDOR,
-                Plan::OPEN_PLAN,
-                Plan::COURTYARD,
-                Plan::STAIRWELL,
-            ];
-            let kind = weighted(&mut stream(seed, 13), &[0.45, 0.12, 0.12, 0.11, 0.11, 0.09]);
-            let (mut scene, rig) = generate_with(seed, cfg.baseline, yaw, &plans[kind]);
-            if plans[kind] == Plan::STAIRWELL {
+            let weights = PHOTOGRAPHIC_PLANS.map(|(_, w)| w);
+            let plan = PHOTOGRAPHIC_PLANS[weighted(&mut stream(seed, 13), &weights)].0;
+            let (mut scene, rig) = generate_with(seed, cfg.baseline, yaw, &plan);
+            if plan == Plan::STAIRWELL {
                 if let Some(photo) = &cfg.photo {
                     crate::stairs::add(&mut scene, &rig, photo, &mut stream(seed, 15));
                 }

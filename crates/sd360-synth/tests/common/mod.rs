@@ -38,43 +38,6 @@ pub fn library(n: usize, seed: u32, digest: u64) -> TextureLibrary {
 
 /// A table (a top on four thin legs) and a stool as triangle meshes, with a textured top.
 pub fn furniture() -> MeshLibrary {
-    fn boxes(
-        parts: &[(DVec3, DVec3, u16)],
-    ) -> (Vec<[f32; 3]>, Vec<[f32; 2]>, Vec<[u32; 3]>, Vec<u16>) {
-        let (mut p, mut uv, mut t, mut m) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        for &(lo, hi, mat) in parts {
-            let b = p.len() as u32;
-            for i in 0..8u32 {
-                let c = |bit: u32, a: f64, z: f64| if i & bit == 0 { a } else { z };
-                p.push([
-                    c(1, lo.x, hi.x) as f32,
-                    c(2, lo.y, hi.y) as f32,
-                    c(4, lo.z, hi.z) as f32,
-                ]);
-                uv.push([(i & 1) as f32, ((i >> 1) & 1) as f32]);
-            }
-            for q in [
-                [0, 1, 3, 2],
-                [4, 6, 7, 5],
-                [0, 4, 5, 1],
-                [2, 3, 7, 6],
-                [0, 2, 6, 4],
-                [1, 5, 7, 3],
-            ] {
-                t.push([b + q[0], b + q[1], b + q[2]]);
-                t.push([b + q[0], b + q[2], b + q[3]]);
-                m.extend([mat, mat]);
-            }
-        }
-        (p, uv, t, m)
-    }
-    let mat = |kd: Vec3, texture: Option<Texture>| MeshMaterial {
-        kd,
-        texture,
-        library_texture: None,
-        gloss: 0.0,
-        shininess: 1.0,
-    };
     let leg = |x: f64, y: f64| {
         (
             DVec3::new(x, y, 0.0),
@@ -82,35 +45,27 @@ pub fn furniture() -> MeshLibrary {
             1,
         )
     };
-    let (p, uv, t, m) = boxes(&[
-        (DVec3::new(0.0, 0.0, 0.72), DVec3::new(1.2, 0.8, 0.75), 0),
-        leg(0.02, 0.02),
-        leg(1.15, 0.02),
-        leg(0.02, 0.75),
-        leg(1.15, 0.75),
-    ]);
     let top = library(1, 7, 0).textures.remove(0);
-    let table = Mesh::new(
-        "table".into(),
-        "Office".into(),
-        p,
-        uv,
-        t,
-        m,
+    let table = Mesh::from_boxes(
+        "table",
+        "Office",
+        &[
+            (DVec3::new(0.0, 0.0, 0.72), DVec3::new(1.2, 0.8, 0.75), 0),
+            leg(0.02, 0.02),
+            leg(1.15, 0.02),
+            leg(0.02, 0.75),
+            leg(1.15, 0.75),
+        ],
         vec![
-            mat(Vec3::splat(0.8), Some(top)),
-            mat(Vec3::new(0.2, 0.1, 0.05), None),
+            MeshMaterial::matte(Vec3::splat(0.8), Some(top)),
+            MeshMaterial::matte(Vec3::new(0.2, 0.1, 0.05), None),
         ],
     );
-    let (p, uv, t, m) = boxes(&[(DVec3::ZERO, DVec3::new(0.35, 0.35, 0.45), 0)]);
-    let stool = Mesh::new(
-        "stool".into(),
-        "Lights".into(),
-        p,
-        uv,
-        t,
-        m,
-        vec![mat(Vec3::ONE, None)],
+    let stool = Mesh::from_boxes(
+        "stool",
+        "Lights",
+        &[(DVec3::ZERO, DVec3::new(0.35, 0.35, 0.45), 0)],
+        vec![MeshMaterial::matte(Vec3::ONE, None)],
     );
     MeshLibrary {
         meshes: vec![table, stool],
