@@ -6,8 +6,11 @@
 #   nohup bash scripts/train_photo.sh 7000 > runs/photo256.log 2>&1 &
 # SIGTERM (to this script or to runs/train_photo.pid) stops it cleanly at the next step.
 #
-# Budget: 40,000 samples = 20,000 steps of 2 (10 epochs of 4,000 rooms). SPEC's recipe spends
-# 80 % of its epochs at lr 1e-3 and 20 % at 1e-4: the drop falls at epoch 8.
+# Budget: 40,000 samples = 20,000 steps of 2 (10 epochs of 4,000 rooms), the last 20 % at a tenth
+# of the rate as in SPEC's recipe (the drop at epoch 8). The rate is a fine-tune's, 1e-4 then 1e-5,
+# not the recipe's 1e-3 from scratch: from the shipped weights, 60 steps at 1e-3 took 12
+# photographic validation images from 1.065 deg disparity MAE to 1.986, 60 steps at 1e-4 to 1.036
+# (2026-12-16, same seed and samples).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 budget=${1:-7000}   # seconds of training in this invocation
@@ -25,7 +28,8 @@ PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --dat
   --dataset-name "sd360-synth photographic v1, 256x512, seed 2027, $train_count rooms" \
   --init-weights ../models/sd360-default.onnx \
   --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
-  --epochs 10 --lr-decay-epoch 8 --total-steps 20000 --lcv-freeze-epochs 0 \
+  --epochs 10 --lr 1e-4 --lr-decayed 1e-5 --lr-decay-epoch 8 --total-steps 20000 \
+  --lcv-freeze-epochs 0 \
   --val-limit 16 --val-every-steps 250 --checkpoint-every-steps 50 \
   --time-budget "$budget" --no-progress &
 trainer=$!
