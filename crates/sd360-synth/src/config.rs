@@ -9,7 +9,7 @@ use std::str::FromStr;
 /// resuming a dataset rendered by another version is refused rather than mixing two renderers.
 pub const RENDERER_VERSION: u32 = 1;
 /// The same for what the photographic style adds (textures, clutter, consumer cameras).
-pub const PHOTOGRAPHIC_VERSION: u32 = 1;
+pub const PHOTOGRAPHIC_VERSION: u32 = 2;
 
 /// Smallest image height accepted; below it rooms are a few pixels wide.
 pub const MIN_HEIGHT: usize = 16;

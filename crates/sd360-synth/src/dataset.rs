@@ -135,6 +135,17 @@ fn settings(cfg: &SynthConfig) -> Vec<(&'static str, Value)> {
                 "texture_digest",
                 json!(format!("{:016x}", p.library.digest)),
             ),
+            (
+                "furniture_models",
+                json!(p.furniture.as_ref().map_or(0, |f| f.meshes.len())),
+            ),
+            (
+                "furniture_digest",
+                json!(format!(
+                    "{:016x}",
+                    p.furniture.as_ref().map_or(0, |f| f.digest)
+                )),
+            ),
         ]);
     }
     v

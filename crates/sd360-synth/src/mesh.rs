@@ -233,6 +233,10 @@ impl Mesh {
     /// triangles are reordered so each node covers a contiguous range.
     fn build_bvh(&mut self) {
         let n = self.triangles.len();
+        if n == 0 {
+            self.nodes.clear(); // intersect() finds nothing in an empty hierarchy
+            return;
+        }
         let mut order: Vec<usize> = (0..n).collect();
         let centroids: Vec<DVec3> = (0..n).map(|t| self.centroid(t)).collect();
         let mut nodes = Vec::with_capacity(2 * n / LEAF + 1);
@@ -645,6 +649,9 @@ fn load_model<R: Read + std::io::Seek>(
     // Stretch to the catalogue's size, as Sweet Home 3D shows the model.
     if let (Some(w), Some(d), Some(h)) = (num("width"), num("depth"), num("height")) {
         let want = DVec3::new(w, d, h) / 100.0;
+        if !(want.is_finite() && want.min_element() > 0.0 && want.max_element() <= 30.0) {
+            return Err(format!("{model}: catalogue size {w} x {d} x {h} cm"));
+        }
         let k = want / mesh.size.max(DVec3::splat(1e-6));
         for p in &mut mesh.positions {
             *p = [
@@ -706,7 +713,8 @@ impl MeshLibrary {
                 );
                 match load_model(&mut zip, e, texture_side) {
                     Ok(m) => {
-                        for b in format!("{name}:{};", m.triangle_count()).bytes() {
+                        let desc = format!("{name}:{}:{:?};", m.triangle_count(), m.size);
+                        for b in desc.bytes() {
                             h ^= b as u64;
                             h = h.wrapping_mul(0x0100_0000_01b3);
                         }
@@ -738,7 +746,8 @@ fn collect_sh3f(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
         .collect();
     entries.sort();
     for p in entries {
-        if p.is_dir() {
+        let link = std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_symlink());
+        if p.is_dir() && !link {
             collect_sh3f(&p, out)?;
         } else if p
             .extension()

@@ -50,7 +50,7 @@ pub fn place(
         let half = mesh.size * (scale * 0.5);
         let space = scene.shell.spaces[spaces[weighted(rng, &areas)]].clone();
         let turn = int(rng, 0, 3) as f64 * FRAC_PI_2 + uniform(rng, -0.05, 0.05);
-        let lights = (mesh.category == "Lights") as u8 as f64;
+        let lights = (mesh.category == "Lights" && !space.open_top) as u8 as f64;
         let spot = weighted(
             rng,
             &[0.35, 0.3, 0.2, 0.15 * lights, 0.4 * floating as u8 as f64],

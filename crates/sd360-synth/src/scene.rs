@@ -152,7 +152,9 @@ impl Scene {
     pub fn trace_with(&self, ray: &Ray, candidates: &[u32]) -> Option<Hit> {
         let wall = self.shell.exit(ray)?;
         let sky = wall.is_sky(&self.shell);
-        let mut best_t = if sky { f64::INFINITY } else { wall.t };
+        // Past an open top lies only sky: objects beyond it (in a taller room behind a door)
+        // are hidden by that room's own walls, which the walk through the spaces never reaches.
+        let mut best_t = wall.t;
         let mut best = None;
         for &i in candidates {
             if let Some((h, part)) = self.intersect_object(i as usize, ray, 1e-9, best_t) {
@@ -225,15 +227,11 @@ impl Scene {
                 dir: -dir,
             };
             let t_min = 1e-6 + dist * 1e-12;
-            if self
-                .shell
-                .exit(&back)
-                .is_none_or(|w| !w.is_sky(&self.shell))
-            {
+            let Some(exit) = self.shell.exit(&back).filter(|w| w.is_sky(&self.shell)) else {
                 return true;
-            }
+            };
             return candidates.iter().any(|&i| {
-                self.intersect_object(i as usize, &back, t_min, dist)
+                self.intersect_object(i as usize, &back, t_min, exit.t)
                     .is_some()
             });
         }

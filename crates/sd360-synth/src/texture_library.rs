@@ -203,8 +203,8 @@ fn is_archive(name: &str) -> bool {
     extension_of(name).is_some_and(|e| ARCHIVE_EXTENSIONS.contains(&e.as_str()))
 }
 
-/// Encoded images to decode: (name, bytes).
-type Encoded = Vec<(String, Vec<u8>)>;
+/// Encoded images to decode: (name, bytes, or why they could not be read).
+type Encoded = Vec<(String, std::result::Result<Vec<u8>, String>)>;
 
 fn io_err(path: &Path, source: std::io::Error) -> SynthError {
     SynthError::Io {
@@ -221,7 +221,8 @@ fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
         .collect::<Result<_>>()?;
     entries.sort();
     for p in entries {
-        if p.is_dir() {
+        let link = std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_symlink());
+        if p.is_dir() && !link {
             walk(&p, out)?;
         } else if p.is_file() {
             out.push(p);
@@ -243,18 +244,22 @@ fn read_archive(path: &Path, out: &mut Encoded) -> Result<()> {
         .collect();
     names.sort();
     for name in names {
-        let mut entry = zip
-            .by_name(&name)
-            .map_err(|e| bad(format!("entry {name}: {e}")))?;
-        if entry.size() > MAX_ENTRY_BYTES {
-            continue;
-        }
-        let mut bytes = Vec::with_capacity(entry.size() as usize);
-        entry
-            .by_ref()
-            .take(MAX_ENTRY_BYTES)
-            .read_to_end(&mut bytes)
-            .map_err(|e| bad(format!("entry {name}: {e}")))?;
+        // One damaged or oddly compressed entry costs that texture, not the whole package.
+        let bytes = match zip.by_name(&name) {
+            Err(e) => Err(e.to_string()),
+            Ok(entry) if entry.size() > MAX_ENTRY_BYTES => {
+                Err(format!("{} bytes, over {MAX_ENTRY_BYTES}", entry.size()))
+            }
+            Ok(mut entry) => {
+                let mut bytes = Vec::with_capacity(entry.size() as usize);
+                entry
+                    .by_ref()
+                    .take(MAX_ENTRY_BYTES)
+                    .read_to_end(&mut bytes)
+                    .map(|_| bytes)
+                    .map_err(|e| e.to_string())
+            }
+        };
         out.push((format!("{}!{name}", path.display()), bytes));
     }
     Ok(())
@@ -312,19 +317,39 @@ impl TextureLibrary {
                     read_archive(&f, &mut encoded)?;
                 } else if is_image(&name) {
                     let bytes = std::fs::read(&f).map_err(|e| io_err(&f, e))?;
-                    encoded.push((name, bytes));
+                    encoded.push((name, Ok(bytes)));
                 }
             }
         }
         let decoded: Vec<(String, std::result::Result<Texture, String>)> = encoded
             .par_iter()
-            .map(|(name, bytes)| (name.clone(), decode(name, bytes, max_side)))
+            .map(|(name, bytes)| {
+                let texture = bytes
+                    .as_ref()
+                    .map_err(|e| format!("unreadable: {e}"))
+                    .and_then(|b| decode(name, b, max_side));
+                (name.clone(), texture)
+            })
             .collect();
+        // The digest covers the used files' contents, so re-encoded or edited images count as
+        // other textures; names are taken without the folder the packages were unpacked into.
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut eat = |bytes: &[u8]| {
+            for &b in bytes {
+                h ^= b as u64;
+                h = h.wrapping_mul(0x0100_0000_01b3);
+            }
+        };
+        eat(&max_side.to_le_bytes());
         let mut textures = Vec::new();
         let mut skipped = Vec::new();
-        for (name, r) in decoded {
+        for ((name, r), (_, bytes)) in decoded.into_iter().zip(&encoded) {
             match r {
-                Ok(t) => textures.push(t),
+                Ok(t) => {
+                    eat(short_name(&name).as_bytes());
+                    eat(bytes.as_deref().unwrap_or_default());
+                    textures.push(t)
+                }
                 Err(why) => skipped.push((name, why)),
             }
         }
@@ -335,14 +360,6 @@ impl TextureLibrary {
                  alone or in .zip/.pk3/.jar/.sh3f) in {}",
                 list.join(", ")
             )));
-        }
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        for t in &textures {
-            let desc = format!("{}:{}x{};", short_name(&t.name), t.width(), t.height());
-            for b in desc.bytes() {
-                h ^= b as u64;
-                h = h.wrapping_mul(0x0100_0000_01b3);
-            }
         }
         Ok(TextureLibrary {
             textures,

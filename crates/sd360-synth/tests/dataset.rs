@@ -178,6 +178,8 @@ fn photographic_splits_record_their_textures_and_refuse_other_ones() {
         (meta["textures"].as_u64(), meta["pictures"].as_u64()),
         (Some(6), Some(3))
     );
+    assert_eq!(meta["furniture_models"].as_u64(), Some(2));
+    assert_eq!(meta["photographic_version"].as_u64(), Some(2));
     let digest = meta["texture_digest"].as_str().unwrap().to_string();
     // Every pair has its mask: 255 wherever the disparity is valid (and on the sky, where it is 0).
     for n in 0..2 {
@@ -203,6 +205,16 @@ fn photographic_splits_record_their_textures_and_refuse_other_ones() {
     };
     let err = render_dataset(&other, dir.path(), 2, &|_| {}).unwrap_err();
     assert!(err.to_string().contains("texture"), "{err}");
+    // Without the furniture it would be another dataset too.
+    let bare = SynthConfig {
+        photo: Some(sd360_synth::Photographic::new(
+            common::library(6, 1, 11),
+            Some(common::library(3, 2, 22)),
+        )),
+        ..cfg.clone()
+    };
+    let err = render_dataset(&bare, dir.path(), 2, &|_| {}).unwrap_err();
+    assert!(err.to_string().contains("furniture"), "{err}");
     let err = render_dataset(&small(5), dir.path(), 2, &|_| {}).unwrap_err();
     assert!(err.to_string().contains("style"), "{err}");
     let meta: serde_json::Value =
