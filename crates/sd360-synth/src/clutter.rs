@@ -8,7 +8,7 @@ use crate::rig::{Rig, RIG_CLEARANCE};
 use crate::rng::{chance, int, log_uniform, normal, uniform, SceneRng};
 use crate::scene::{Object, Scene};
 use crate::shell::SpaceKind;
-use crate::textures::{Material, Pattern, Role};
+use crate::textures::{Material, Role};
 use glam::{DVec2, DVec3, Vec3};
 
 /// Share of photographic scenes that get clutter.
@@ -58,18 +58,19 @@ fn random_shape(rng: &mut SceneRng, centre: DVec3) -> Shape {
 
 fn material(rng: &mut SceneRng, photo: &Photographic) -> Material {
     let texture = photo.any(rng);
-    let t = &photo.library.textures[texture as usize];
     let s = log_uniform(rng, 0.1, 1.2);
     let k = (normal(rng) * 0.2).exp() as f32;
     let angle = uniform(rng, 0.0, std::f64::consts::TAU);
-    let mut m = Material::plain(t.mean * k, rng_u32(rng));
-    m.pattern = Pattern::Image {
+    let mut m = Material::plain(Vec3::ZERO, rng_u32(rng));
+    let offset = DVec2::new(uniform(rng, 0.0, 5.0), uniform(rng, 0.0, 5.0));
+    photo.photograph(
+        &mut m,
         texture,
-        tile: DVec2::new(s * t.aspect, s),
-        offset: DVec2::new(uniform(rng, 0.0, 5.0), uniform(rng, 0.0, 5.0)),
-        wrap: true,
-    };
-    m.a = Vec3::splat(k);
+        photo.tile(texture, s),
+        offset,
+        true,
+        Vec3::splat(k),
+    );
     m.rot = (angle.cos(), angle.sin());
     m.role = Role::Other;
     if chance(rng, 0.2) {
@@ -120,6 +121,7 @@ pub fn add(scene: &mut Scene, rig: &Rig, photo: &Photographic, rng: &mut SceneRn
 mod tests {
     use super::*;
     use crate::rng::stream;
+    use crate::textures::Pattern;
 
     #[test]
     fn clutter_is_in_free_space_and_clear_of_the_rig() {

@@ -38,6 +38,7 @@ pub mod rng;
 pub mod scene;
 pub mod shading;
 pub mod shell;
+pub mod sources;
 pub mod stairs;
 pub mod texture_library;
 pub mod textures;

@@ -480,20 +480,14 @@ fn catalogue(text: &str) -> HashMap<u32, HashMap<String, String>> {
     out
 }
 
+/// Largest catalogue entry read (models and textures), bytes.
+const MAX_ENTRY_BYTES: u64 = 256 << 20;
+
 fn zip_read<R: Read + std::io::Seek>(
     zip: &mut zip::ZipArchive<R>,
     name: &str,
 ) -> std::result::Result<Vec<u8>, String> {
-    let mut entry = zip
-        .by_name(name.trim_start_matches('/'))
-        .map_err(|e| format!("{name}: {e}"))?;
-    let mut bytes = Vec::new();
-    entry
-        .by_ref()
-        .take(256 << 20)
-        .read_to_end(&mut bytes)
-        .map_err(|e| format!("{name}: {e}"))?;
-    Ok(bytes)
+    crate::sources::zip_entry(zip, name, MAX_ENTRY_BYTES).map_err(|e| format!("{name}: {e}"))
 }
 
 /// Joins a path relative to an entry's folder inside an archive.
@@ -673,21 +667,13 @@ impl MeshLibrary {
     /// recursively), leaving out doors and windows (they belong in walls) and models that do not
     /// load; an empty result is an error naming the sources.
     pub fn load(sources: &[PathBuf], texture_side: u32) -> Result<Self> {
-        let mut files = Vec::new();
-        for src in sources {
-            if src.is_dir() {
-                collect_sh3f(src, &mut files)?;
-            } else if src.is_file() {
-                files.push(src.clone());
-            } else {
-                return Err(SynthError::Config(format!(
-                    "{}: no such folder or catalogue",
-                    src.display()
-                )));
-            }
-        }
+        let sh3f = |p: &Path| {
+            p.extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("sh3f"))
+        };
+        let files = crate::sources::files_of(sources, sh3f, "folder or catalogue")?;
         let mut lib = MeshLibrary::default();
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        let mut h = crate::sources::FNV_START;
         for f in files {
             let bad = |m: String| SynthError::Config(format!("{}: {m}", f.display()));
             let file = std::fs::File::open(&f).map_err(|e| SynthError::Io {
@@ -714,10 +700,7 @@ impl MeshLibrary {
                 match load_model(&mut zip, e, texture_side) {
                     Ok(m) => {
                         let desc = format!("{name}:{}:{:?};", m.triangle_count(), m.size);
-                        for b in desc.bytes() {
-                            h ^= b as u64;
-                            h = h.wrapping_mul(0x0100_0000_01b3);
-                        }
+                        h = crate::sources::fnv1a(h, desc.as_bytes());
                         lib.meshes.push(m);
                     }
                     Err(why) => lib.skipped.push((name, why)),
@@ -734,29 +717,6 @@ impl MeshLibrary {
         lib.digest = h;
         Ok(lib)
     }
-}
-
-fn collect_sh3f(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| SynthError::Io {
-            path: dir.to_path_buf(),
-            source: e,
-        })?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .collect();
-    entries.sort();
-    for p in entries {
-        let link = std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_symlink());
-        if p.is_dir() && !link {
-            collect_sh3f(&p, out)?;
-        } else if p
-            .extension()
-            .is_some_and(|e| e.eq_ignore_ascii_case("sh3f"))
-        {
-            out.push(p);
-        }
-    }
-    Ok(())
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@ use crate::rig::{Rig, RIG_CLEARANCE};
 use crate::rng::{chance, int, log_uniform, uniform, weighted, SceneRng};
 use crate::scene::{Object, Scene};
 use crate::shell::{Space, SpaceKind};
-use crate::textures::{Material, Pattern, Role};
+use crate::textures::{Material, Role};
 use glam::{DVec2, DVec3};
 use std::f64::consts::{FRAC_PI_2, PI};
 
@@ -39,6 +39,7 @@ pub fn place(
         })
         .collect();
     let wanted = int(rng, MESHES_PER_SCENE.0, MESHES_PER_SCENE.1);
+    let tables = table_tops(scene);
     let mut placed = 0;
     for _ in 0..wanted * 8 {
         if placed == wanted {
@@ -57,7 +58,7 @@ pub fn place(
         );
         let Some((centre, yaw)) = (match spot {
             1 => against_wall(rng, &space, half),
-            2 => on_top(rng, scene, half),
+            2 => on_top(rng, &tables, half),
             _ => {
                 let margin = half.x.hypot(half.y);
                 let size = space.size();
@@ -93,12 +94,13 @@ pub fn place(
             m.gloss = mm.gloss;
             m.shininess = mm.shininess;
             if let Some(t) = mm.library_texture {
-                photograph(&mut m, t, mesh.uv_metres * scale, mm.kd);
+                let tile = DVec2::splat(mesh.uv_metres * scale);
+                photo.photograph(&mut m, t, tile, DVec2::ZERO, true, glam::Vec3::ONE);
             } else if recolour && chance(rng, 0.5) {
                 // Catalogue colours are flat: some parts get a photograph instead.
                 let t = photo.any(rng);
-                let mean = photo.library.textures[t as usize].mean;
-                photograph(&mut m, t, log_uniform(rng, 0.2, 1.0), mean);
+                let tile = DVec2::splat(log_uniform(rng, 0.2, 1.0));
+                photo.photograph(&mut m, t, tile, DVec2::ZERO, true, glam::Vec3::ONE);
             }
             scene.materials.push(m);
         }
@@ -113,18 +115,6 @@ pub fn place(
         placed += 1;
     }
     placed
-}
-
-/// Puts library texture `t` on `m`, `tile` metres per repeat; `mean` is its average albedo.
-fn photograph(m: &mut Material, t: u32, tile: f64, mean: glam::Vec3) {
-    m.pattern = Pattern::Image {
-        texture: t,
-        tile: DVec2::splat(tile),
-        offset: DVec2::ZERO,
-        wrap: true,
-    };
-    m.a = glam::Vec3::ONE;
-    m.b = mean;
 }
 
 /// Against one of the space's walls, its back to it and its front (+y) into the room.
@@ -151,14 +141,15 @@ fn against_wall(rng: &mut SceneRng, space: &Space, half: DVec3) -> Option<(DVec3
     Some((c, yaw))
 }
 
-/// On top of a box already in the scene (a table, a cabinet, a shelf board) whose top is at
-/// table height and wide enough, turned as it is.
-fn on_top(rng: &mut SceneRng, scene: &Scene, half: DVec3) -> Option<(DVec3, f64)> {
-    if half.z > 0.35 {
-        return None; // only small things stand on tables
-    }
+/// A box of the scene whose top is at table height (a table, a cabinet, a shelf board):
+/// centre, half size, cos and sin of its yaw.
+type TableTop = (DVec3, DVec3, f64, f64);
+
+/// The boxes small meshes may stand on. Meshes never become tables, so the list made before
+/// placing them holds throughout.
+fn table_tops(scene: &Scene) -> Vec<TableTop> {
     let floor = scene.shell.spaces[0].min.z;
-    let tops: Vec<(DVec3, DVec3, f64, f64)> = scene
+    scene
         .objects
         .iter()
         .filter(|o| o.mesh.is_none())
@@ -171,10 +162,19 @@ fn on_top(rng: &mut SceneRng, scene: &Scene, half: DVec3) -> Option<(DVec3, f64)
             } => Some((centre, h, cos, sin)),
             _ => None,
         })
-        .filter(|&(c, h, _, _)| {
-            let top = c.z + h.z - floor;
-            (0.35..=1.3).contains(&top) && h.x >= half.x && h.y >= half.y && h.z < 0.6
-        })
+        .filter(|&(c, h, _, _)| (0.35..=1.3).contains(&(c.z + h.z - floor)) && h.z < 0.6)
+        .collect()
+}
+
+/// On one of the `tables` wide enough, turned as it is.
+fn on_top(rng: &mut SceneRng, tables: &[TableTop], half: DVec3) -> Option<(DVec3, f64)> {
+    if half.z > 0.35 {
+        return None; // only small things stand on tables
+    }
+    let tops: Vec<TableTop> = tables
+        .iter()
+        .copied()
+        .filter(|&(_, h, _, _)| h.x >= half.x && h.y >= half.y)
         .collect();
     if tops.is_empty() {
         return None;

@@ -10,7 +10,7 @@ use crate::mesh::MeshLibrary;
 use crate::rng::{chance, log_uniform, normal, uniform, SceneRng};
 use crate::scene::Scene;
 use crate::texture_library::TextureLibrary;
-use crate::textures::{Pattern, Role};
+use crate::textures::{Material, Pattern, Role};
 use glam::{DVec2, Vec3};
 use std::fmt;
 use std::sync::Arc;
@@ -20,8 +20,10 @@ use std::sync::Arc;
 pub struct Photographic {
     /// Surface textures first, then pictures (indices `pictures_from..`).
     pub library: Arc<TextureLibrary>,
-    /// First picture; equal to the library's length when pictures come from the surfaces.
+    /// First picture; equal to `photos` when pictures come from the surfaces.
     pub pictures_from: usize,
+    /// Surfaces and pictures; the furniture's textures come after them.
+    photos: usize,
     /// Furniture meshes, whose textures sit at the end of the library.
     pub furniture: Option<Arc<MeshLibrary>>,
 }
@@ -30,7 +32,7 @@ impl fmt::Debug for Photographic {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Photographic")
             .field("textures", &self.pictures_from)
-            .field("pictures", &(self.library.len() - self.pictures_from))
+            .field("pictures", &self.picture_count())
             .field("digest", &format_args!("{:016x}", self.library.digest))
             .field(
                 "furniture",
@@ -54,6 +56,7 @@ impl Photographic {
             library.digest = crate::rng::mix64(library.digest) ^ p.digest;
         }
         Photographic {
+            photos: library.len(),
             library: Arc::new(library),
             pictures_from,
             furniture: None,
@@ -76,24 +79,12 @@ impl Photographic {
         self
     }
 
-    /// Textures of surfaces and pictures (furniture textures come after them).
-    fn photo_count(&self) -> usize {
-        self.library.len()
-            - self.furniture.as_ref().map_or(0, |f| {
-                f.meshes
-                    .iter()
-                    .flat_map(|m| &m.materials)
-                    .filter(|m| m.library_texture.is_some())
-                    .count()
-            })
-    }
-
     pub fn surface_count(&self) -> usize {
         self.pictures_from
     }
 
     pub fn picture_count(&self) -> usize {
-        self.photo_count() - self.pictures_from
+        self.photos - self.pictures_from
     }
 
     fn surface(&self, rng: &mut SceneRng) -> u32 {
@@ -110,7 +101,37 @@ impl Photographic {
 
     /// Texture for any random surface (clutter).
     pub fn any(&self, rng: &mut SceneRng) -> u32 {
-        rng_index(rng, self.photo_count()) as u32
+        rng_index(rng, self.photos) as u32
+    }
+
+    /// The tile of library texture `texture` shown `height` metres high, in its proportions.
+    pub fn tile(&self, texture: u32, height: f64) -> DVec2 {
+        DVec2::new(
+            height * self.library.textures[texture as usize].aspect,
+            height,
+        )
+    }
+
+    /// Puts library texture `texture` on `m`: `tile` metres per image from `offset`, repeated when
+    /// `wrap`, its colours times `tint`.
+    pub fn photograph(
+        &self,
+        m: &mut Material,
+        texture: u32,
+        tile: DVec2,
+        offset: DVec2,
+        wrap: bool,
+        tint: Vec3,
+    ) {
+        m.pattern = Pattern::Image {
+            texture,
+            tile,
+            offset,
+            wrap,
+        };
+        m.a = tint;
+        // What a lookup that cannot reach the library shows: the image's mean.
+        m.b = self.library.textures[texture as usize].mean * tint;
     }
 }
 
@@ -153,7 +174,6 @@ fn gloss_plan(role: Role) -> Option<(f64, (f64, f64), (f64, f64))> {
 /// Turns a procedural scene photographic. `rng` is a stream of its own.
 pub fn apply(scene: &mut Scene, photo: &Photographic, rng: &mut SceneRng) {
     scene.textures = Some(photo.library.clone());
-    let lib = &photo.library;
     for m in scene.materials.iter_mut() {
         let role = m.role;
         let picture = match (role, m.pattern) {
@@ -167,34 +187,23 @@ pub fn apply(scene: &mut Scene, photo: &Photographic, rng: &mut SceneRng) {
         if let Some((size, wrap)) = picture {
             if chance(rng, 0.9) {
                 let texture = photo.picture(rng);
-                let t = &lib.textures[texture as usize];
                 let k = tint(rng, 0.1);
-                m.pattern = Pattern::Image {
-                    texture,
-                    tile: if wrap {
-                        DVec2::new(size.y * t.aspect, size.y)
-                    } else {
-                        size
-                    },
-                    offset: if wrap { DVec2::ZERO } else { -size * 0.5 },
-                    wrap,
+                // A poster shows its picture once, centred; a window view repeats.
+                let (tile, offset) = if wrap {
+                    (photo.tile(texture, size.y), DVec2::ZERO)
+                } else {
+                    (size, -size * 0.5)
                 };
+                photo.photograph(m, texture, tile, offset, wrap, k);
                 m.rot = (1.0, 0.0);
-                m.a = k;
-                m.b = t.mean * k;
             }
         } else if let Some((p, (lo, hi))) = surface_plan(role) {
             if chance(rng, p) {
                 let texture = photo.surface(rng);
-                let t = &lib.textures[texture as usize];
                 let s = log_uniform(rng, lo, hi);
                 let k = tint(rng, 0.2);
-                m.pattern = Pattern::Image {
-                    texture,
-                    tile: DVec2::new(s * t.aspect, s),
-                    offset: DVec2::new(uniform(rng, 0.0, 10.0), uniform(rng, 0.0, 10.0)),
-                    wrap: true,
-                };
+                let offset = DVec2::new(uniform(rng, 0.0, 10.0), uniform(rng, 0.0, 10.0));
+                photo.photograph(m, texture, photo.tile(texture, s), offset, true, k);
                 // Walls and floors keep photographs upright or square to the room; furniture
                 // keeps the procedural turn.
                 if matches!(role, Role::Wall | Role::Floor | Role::Ceiling) {
@@ -204,8 +213,6 @@ pub fn apply(scene: &mut Scene, photo: &Photographic, rng: &mut SceneRng) {
                         (0.0, 1.0)
                     };
                 }
-                m.a = k;
-                m.b = t.mean * k;
                 m.grime *= 0.5;
             }
         }
@@ -238,7 +245,7 @@ pub fn apply(scene: &mut Scene, photo: &Photographic, rng: &mut SceneRng) {
         for (face, area) in faces.enumerate() {
             let m = &scene.materials[s.materials[face] as usize];
             if m.emission == 0.0 {
-                bounce += m.mean_albedo(lib) * area as f32;
+                bounce += m.mean_albedo(&photo.library) * area as f32;
             }
         }
     }

@@ -50,37 +50,30 @@ pub struct RenderedPair {
 pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
     let seed = pair_seed(cfg.seed, cfg.split.salt(), index);
     let yaw = cfg.max_yaw_deg.to_radians();
-    let (mut scene, mut rig) = match &cfg.photo {
-        None => generate(seed, cfg.baseline, yaw),
-        Some(_) => {
-            // Photographs are taken in halls, corridors, offices and courtyards too.
-            let weights = PHOTOGRAPHIC_PLANS.map(|(_, w)| w);
-            let plan = PHOTOGRAPHIC_PLANS[weighted(&mut stream(seed, 13), &weights)].0;
-            let (mut scene, rig) = generate_with(seed, cfg.baseline, yaw, &plan);
-            if plan == Plan::STAIRWELL {
-                if let Some(photo) = &cfg.photo {
-                    crate::stairs::add(&mut scene, &rig, photo, &mut stream(seed, 15));
-                }
-            }
-            (scene, rig)
-        }
+    let Some(photo) = &cfg.photo else {
+        return generate(seed, cfg.baseline, yaw);
     };
-    if let Some(photo) = &cfg.photo {
-        // Streams of their own: the procedural scene above is drawn exactly as before.
-        crate::photo::apply(&mut scene, photo, &mut stream(seed, 8));
-        let mut rng = stream(seed, 9);
-        let cluttered = chance(&mut rng, CLUTTER_SHARE);
-        if cluttered {
-            crate::clutter::add(&mut scene, &rig, photo, &mut stream(seed, 10));
-        }
-        crate::mesh_furniture::place(&mut scene, &rig, photo, &mut stream(seed, 14), cluttered);
-        if cfg.camera_effects && chance(&mut rng, MISALIGNED_SHARE) {
-            rig.bottom_rotation = Some(Rig::misalignment(
-                uniform(&mut rng, 0.0, MAX_TILT_DEG).to_radians(),
-                uniform(&mut rng, -PI, PI),
-                uniform(&mut rng, -MAX_TURN_DEG, MAX_TURN_DEG).to_radians(),
-            ));
-        }
+    // Photographs are taken in halls, corridors, offices and courtyards too.
+    let weights = PHOTOGRAPHIC_PLANS.map(|(_, w)| w);
+    let plan = PHOTOGRAPHIC_PLANS[weighted(&mut stream(seed, 13), &weights)].0;
+    let (mut scene, mut rig) = generate_with(seed, cfg.baseline, yaw, &plan);
+    if plan == Plan::STAIRWELL {
+        crate::stairs::add(&mut scene, &rig, photo, &mut stream(seed, 15));
+    }
+    // Streams of their own: the procedural scene above is drawn exactly as before.
+    crate::photo::apply(&mut scene, photo, &mut stream(seed, 8));
+    let mut rng = stream(seed, 9);
+    let cluttered = chance(&mut rng, CLUTTER_SHARE);
+    if cluttered {
+        crate::clutter::add(&mut scene, &rig, photo, &mut stream(seed, 10));
+    }
+    crate::mesh_furniture::place(&mut scene, &rig, photo, &mut stream(seed, 14), cluttered);
+    if cfg.camera_effects && chance(&mut rng, MISALIGNED_SHARE) {
+        rig.bottom_rotation = Some(Rig::misalignment(
+            uniform(&mut rng, 0.0, MAX_TILT_DEG).to_radians(),
+            uniform(&mut rng, -PI, PI),
+            uniform(&mut rng, -MAX_TURN_DEG, MAX_TURN_DEG).to_radians(),
+        ));
     }
     (scene, rig)
 }

@@ -7,7 +7,7 @@ use crate::primitives::Shape;
 use crate::rig::{Rig, RIG_CLEARANCE};
 use crate::rng::{chance, log_uniform, uniform, SceneRng};
 use crate::scene::{Object, Scene};
-use crate::textures::{Material, Pattern, Role};
+use crate::textures::{Material, Role};
 use glam::{DVec2, DVec3, Vec3};
 
 /// Rise of one step, metres (building codes keep it near 17 cm).
@@ -15,17 +15,9 @@ const RISER: f64 = 0.17;
 
 fn photo_material(rng: &mut SceneRng, photo: &Photographic) -> Material {
     let t = photo.any(rng);
-    let tex = &photo.library.textures[t as usize];
     let s = log_uniform(rng, 0.3, 1.5);
-    let mut m = Material::plain(tex.mean, t);
-    m.pattern = Pattern::Image {
-        texture: t,
-        tile: DVec2::new(s * tex.aspect, s),
-        offset: DVec2::ZERO,
-        wrap: true,
-    };
-    m.a = Vec3::ONE;
-    m.b = tex.mean;
+    let mut m = Material::plain(Vec3::ZERO, t);
+    photo.photograph(&mut m, t, photo.tile(t, s), DVec2::ZERO, true, Vec3::ONE);
     m.role = Role::Furniture;
     m
 }

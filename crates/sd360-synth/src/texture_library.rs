@@ -6,11 +6,12 @@
 //! fingerprints that list so a dataset is never resumed with another one.
 
 use crate::error::{Result, SynthError};
+use crate::sources::{fnv1a, FNV_START};
 use crate::textures::srgb_to_linear;
 use glam::{DVec2, Vec3};
 use image::{ImageReader, RgbImage};
 use rayon::prelude::*;
-use std::io::{Cursor, Read};
+use std::io::Cursor;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -178,7 +179,8 @@ pub struct TextureLibrary {
     pub sources: Vec<PathBuf>,
     /// Images found but not used (too small, undecodable), with the reason.
     pub skipped: Vec<(String, String)>,
-    /// FNV-1a of the sorted names and sizes: equal for equal libraries.
+    /// FNV-1a of the texture size and the used files' names and contents: equal for equal
+    /// libraries.
     pub digest: u64,
 }
 
@@ -213,24 +215,6 @@ fn io_err(path: &Path, source: std::io::Error) -> SynthError {
     }
 }
 
-/// Files under `dir`, recursively, in sorted order.
-fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<()> {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-        .map_err(|e| io_err(dir, e))?
-        .map(|e| e.map(|e| e.path()).map_err(|err| io_err(dir, err)))
-        .collect::<Result<_>>()?;
-    entries.sort();
-    for p in entries {
-        let link = std::fs::symlink_metadata(&p).is_ok_and(|m| m.file_type().is_symlink());
-        if p.is_dir() && !link {
-            walk(&p, out)?;
-        } else if p.is_file() {
-            out.push(p);
-        }
-    }
-    Ok(())
-}
-
 fn read_archive(path: &Path, out: &mut Encoded) -> Result<()> {
     let bad = |message: String| SynthError::Config(format!("{}: {message}", path.display()));
     let file = std::fs::File::open(path).map_err(|e| io_err(path, e))?;
@@ -245,21 +229,7 @@ fn read_archive(path: &Path, out: &mut Encoded) -> Result<()> {
     names.sort();
     for name in names {
         // One damaged or oddly compressed entry costs that texture, not the whole package.
-        let bytes = match zip.by_name(&name) {
-            Err(e) => Err(e.to_string()),
-            Ok(entry) if entry.size() > MAX_ENTRY_BYTES => {
-                Err(format!("{} bytes, over {MAX_ENTRY_BYTES}", entry.size()))
-            }
-            Ok(mut entry) => {
-                let mut bytes = Vec::with_capacity(entry.size() as usize);
-                entry
-                    .by_ref()
-                    .take(MAX_ENTRY_BYTES)
-                    .read_to_end(&mut bytes)
-                    .map(|_| bytes)
-                    .map_err(|e| e.to_string())
-            }
-        };
+        let bytes = crate::sources::zip_entry(&mut zip, &name, MAX_ENTRY_BYTES);
         out.push((format!("{}!{name}", path.display()), bytes));
     }
     Ok(())
@@ -299,26 +269,14 @@ impl TextureLibrary {
             )));
         }
         let mut encoded: Encoded = Vec::new();
-        for src in sources {
-            let mut files = Vec::new();
-            if src.is_dir() {
-                walk(src, &mut files)?;
-            } else if src.is_file() {
-                files.push(src.clone());
-            } else {
-                return Err(SynthError::Config(format!(
-                    "{}: no such folder, archive or image",
-                    src.display()
-                )));
-            }
-            for f in files {
-                let name = f.to_string_lossy().to_string();
-                if is_archive(&name) {
-                    read_archive(&f, &mut encoded)?;
-                } else if is_image(&name) {
-                    let bytes = std::fs::read(&f).map_err(|e| io_err(&f, e))?;
-                    encoded.push((name, Ok(bytes)));
-                }
+        let files = crate::sources::files_of(sources, |_| true, "folder, archive or image")?;
+        for f in files {
+            let name = f.to_string_lossy().to_string();
+            if is_archive(&name) {
+                read_archive(&f, &mut encoded)?;
+            } else if is_image(&name) {
+                let bytes = std::fs::read(&f).map_err(|e| io_err(&f, e))?;
+                encoded.push((name, Ok(bytes)));
             }
         }
         let decoded: Vec<(String, std::result::Result<Texture, String>)> = encoded
@@ -333,21 +291,14 @@ impl TextureLibrary {
             .collect();
         // The digest covers the used files' contents, so re-encoded or edited images count as
         // other textures; names are taken without the folder the packages were unpacked into.
-        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-        let mut eat = |bytes: &[u8]| {
-            for &b in bytes {
-                h ^= b as u64;
-                h = h.wrapping_mul(0x0100_0000_01b3);
-            }
-        };
-        eat(&max_side.to_le_bytes());
+        let mut h = fnv1a(FNV_START, &max_side.to_le_bytes());
         let mut textures = Vec::new();
         let mut skipped = Vec::new();
         for ((name, r), (_, bytes)) in decoded.into_iter().zip(&encoded) {
             match r {
                 Ok(t) => {
-                    eat(short_name(&name).as_bytes());
-                    eat(bytes.as_deref().unwrap_or_default());
+                    h = fnv1a(h, short_name(&name).as_bytes());
+                    h = fnv1a(h, bytes.as_deref().unwrap_or_default());
                     textures.push(t)
                 }
                 Err(why) => skipped.push((name, why)),
