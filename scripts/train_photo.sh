@@ -25,7 +25,7 @@ mkdir -p runs
 cd python-export
 PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --data "../$data" \
   --out ../runs/photo256 \
-  --dataset-name "sd360-synth photographic v1, 256x512, seed 2027, $train_count rooms" \
+  --dataset-name "sd360-synth photographic v2, 256x512, seed 2027, $train_count rooms" \
   --init-weights ../models/sd360-default.onnx \
   --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
   --epochs 10 --lr 1e-4 --lr-decayed 1e-5 --lr-decay-epoch 8 --total-steps 20000 \

@@ -23,7 +23,8 @@ pub enum Command {
     /// Estimate depth from a top and a bottom equirectangular image (one pair, or two directories).
     #[command(after_help = "Examples:\n  sd360 infer top.png bottom.png -o depth.exr\n  \
 sd360 infer top.png bottom.png -o depth.png --disparity disp.npy --ply cloud.ply --preview depth_preview.png\n  \
-sd360 infer --top-dir up/ --bottom-dir down/ --out-dir out/ --outputs depth,preview,ply\n\n\
+sd360 infer --top-dir up/ --bottom-dir down/ --out-dir out/ --outputs depth,preview,ply\n  \
+sd360 infer top.jpg bottom.jpg --method sgm -o depth.exr --confidence confidence.png\n\n\
 Without --model the default model built into the binary runs. Inputs of any 2:1 size are resized\n\
 to the model's size and the result back; disparity in degrees does not depend on resolution.")]
     Infer(InferArgs),
@@ -97,11 +98,21 @@ pub struct EvalArgs {
     /// Print one line per image (by default only when there are at most 20).
     #[arg(long)]
     pub per_image: bool,
+    /// With a method that gives a confidence (sgm): also report the metrics over the pixels of at
+    /// least this confidence, and the fraction kept.
+    #[arg(long, default_value_t = 0.5)]
+    pub min_confidence: f32,
 }
 
 /// How a model is loaded and run; shared by `infer` and `eval` so both run a model the same way.
 #[derive(Debug, Args)]
 pub struct RunArgs {
+    /// How depth is estimated: the network (a trained model), or semi-global matching along the
+    /// columns (no weights, no training domain; slower, and weaker on plain surfaces).
+    #[arg(long, value_enum, default_value_t = MethodArg::Network)]
+    pub method: MethodArg,
+    #[command(flatten)]
+    pub sgm: SgmArgs,
     /// Model file exported by python-export (default: the model built into the binary).
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -118,6 +129,35 @@ pub struct RunArgs {
     /// the trainer has no such mode).
     #[arg(long)]
     pub no_wrap: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodArg {
+    /// The learned model (--model, or the one built in).
+    Network,
+    /// Semi-global matching: census costs, 8 wrapping paths, a top-bottom consistency check.
+    Sgm,
+}
+
+/// Semi-global matching's settings (with --method sgm); unset ones keep the library's defaults.
+#[derive(Debug, Args)]
+pub struct SgmArgs {
+    /// Largest disparity searched, degrees [default: 68].
+    #[arg(long, value_name = "DEG")]
+    pub sgm_max_disparity: Option<f64>,
+    /// Inputs taller than this are matched at this height and the result resized back
+    /// [default: 512].
+    #[arg(long, value_name = "ROWS")]
+    pub sgm_rows: Option<usize>,
+    /// Penalty for a one-level disparity change between neighbours, census bits [default: 10].
+    #[arg(long, value_name = "BITS")]
+    pub sgm_p1: Option<u16>,
+    /// Penalty for larger jumps, census bits, lowered across image edges [default: 120].
+    #[arg(long, value_name = "BITS")]
+    pub sgm_p2: Option<u16>,
+    /// Aggregation paths, 4 or 8 [default: 8].
+    #[arg(long, value_name = "N", value_parser = clap::builder::PossibleValuesParser::new(["4", "8"]))]
+    pub sgm_paths: Option<String>,
 }
 
 #[derive(Debug, Args)]
@@ -140,6 +180,9 @@ pub struct InferArgs {
     /// Colour-mapped depth preview (.png, near = warm).
     #[arg(long, conflicts_with = "top_dir")]
     pub preview: Option<PathBuf>,
+    /// Confidence map, 0 (a guess) to 1 (.exr, .png × 65535, .npy); --method sgm only.
+    #[arg(long, conflicts_with = "top_dir")]
+    pub confidence: Option<PathBuf>,
 
     /// Directory of top images; pairs are matched by file name in --bottom-dir.
     #[arg(long, requires_all = ["bottom_dir", "out_dir"], conflicts_with_all = ["top", "bottom"])]
@@ -173,6 +216,8 @@ pub enum OutputKind {
     Disparity,
     Preview,
     Ply,
+    /// --method sgm only.
+    Confidence,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -4,6 +4,7 @@
 //! - [`pointcloud`]: depth + colour → points in the top camera's frame.
 //! - [`io`]: colour images in (PNG/JPEG), depth/disparity maps out (EXR, 16-bit PNG, NPY), colour-mapped
 //!   previews and PLY point clouds, every file written atomically.
+//! - [`sgm`]: semi-global matching, the training-free estimator beside the network.
 //! - [`eval`]: a model's paper metrics on a dataset split, as the Python trainer validates.
 
 pub mod backend;
@@ -17,6 +18,7 @@ pub mod pipeline;
 pub mod pointcloud;
 pub mod preprocess;
 pub mod resample;
+pub mod sgm;
 
 pub use error::{Error, Result};
 pub use geometry::{Equirect, DEFAULT_BASELINE};

@@ -9,6 +9,8 @@ pub enum MapKind {
     Depth,
     /// Degrees, `θ_bottom − θ_top`. 16-bit PNG: degrees × 256 (the KITTI disparity convention).
     Disparity,
+    /// A match's confidence, 0-1. 16-bit PNG: × 65535.
+    Confidence,
 }
 
 impl MapKind {
@@ -17,6 +19,7 @@ impl MapKind {
         match self {
             MapKind::Depth => 1000.0,
             MapKind::Disparity => 256.0,
+            MapKind::Confidence => 65535.0,
         }
     }
 }

@@ -1,18 +1,30 @@
 //! The estimator that `infer` and `eval` run: the model (a file, or the one built into the
-//! binary) on a backend, with wrap or edge padding. One function, so both commands always run a
-//! model the same way.
+//! binary) on a backend, with wrap or edge padding, or semi-global matching. One function, so
+//! both commands always run a method the same way.
 
-use crate::args::RunArgs;
+use crate::args::{MethodArg, RunArgs, SgmArgs};
 use crate::model_source;
-use anyhow::Result;
+use anyhow::{bail, Result};
 use sd360_core::backend;
 use sd360_core::pipeline::Estimator;
 use sd360_core::preprocess::Padding;
+use sd360_core::sgm::{Paths, SgmParams};
 use std::path::PathBuf;
 
-/// Loads the model, binds it to a backend and says on stderr what runs where (and, when `auto`
-/// fell back to the CPU, why). Returns the estimator and where the model came from.
-pub fn build(run: &RunArgs) -> Result<(Estimator, PathBuf)> {
+/// Builds the estimator and says on stderr what runs where (and, when `auto` fell back to the
+/// CPU, why). Returns it and where the model came from (none for the matcher).
+pub fn build(run: &RunArgs) -> Result<(Estimator, Option<PathBuf>)> {
+    if run.method == MethodArg::Sgm {
+        if run.model.is_some() {
+            bail!("--model is for --method network; semi-global matching has no weights");
+        }
+        let estimator = Estimator::sgm(sgm_params(&run.sgm), run.threads)?;
+        eprintln!("sd360: running {}", estimator.describe());
+        return Ok((estimator, None));
+    }
+    if sgm_flags_given(&run.sgm) {
+        bail!("--sgm-* settings are for --method sgm");
+    }
     let model = model_source::load(run.model.as_deref())?;
     let (backend, note) = backend::open(&model, run.backend.choice(), run.threads)?;
     let padding = if run.no_wrap { Padding::Edge } else { Padding::Wrap };
@@ -22,5 +34,30 @@ pub fn build(run: &RunArgs) -> Result<(Estimator, PathBuf)> {
         eprintln!("sd360: {note}");
     }
     eprintln!("sd360: running on {}", estimator.describe());
-    Ok((estimator, model.source))
+    Ok((estimator, Some(model.source)))
+}
+
+fn sgm_flags_given(a: &SgmArgs) -> bool {
+    a.sgm_max_disparity.is_some() || a.sgm_rows.is_some() || a.sgm_p1.is_some() || a.sgm_p2.is_some() || a.sgm_paths.is_some()
+}
+
+/// The library's defaults with the flags given on top (checked when the estimator is built).
+pub fn sgm_params(a: &SgmArgs) -> SgmParams {
+    let mut p = SgmParams::default();
+    if let Some(v) = a.sgm_max_disparity {
+        p.max_disparity_deg = v;
+    }
+    if let Some(v) = a.sgm_rows {
+        p.max_rows = v;
+    }
+    if let Some(v) = a.sgm_p1 {
+        p.p1 = v;
+    }
+    if let Some(v) = a.sgm_p2 {
+        p.p2 = v;
+    }
+    if let Some(v) = &a.sgm_paths {
+        p.paths = if v == "4" { Paths::Four } else { Paths::Eight };
+    }
+    p
 }

@@ -29,19 +29,19 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
         }
     }
     let (mut estimator, source) = estimator::build(&a.run)?;
-    let info = estimator.info.clone();
-    let baseline = a.run.baseline.unwrap_or(info.baseline_m);
+    let baseline = a.run.baseline.unwrap_or(estimator.default_baseline());
+    let whose = if estimator.info().is_some() { "the model's" } else { "the default" };
     if let Some(b) = dataset.meta_baseline() {
         if (b - baseline).abs() > 1e-9 {
             eprintln!(
                 "sd360: warning: {} records a {b} m baseline; the depth metrics use {baseline} m{}",
                 dataset.split_dir.join("meta.json").display(),
-                if a.run.baseline.is_some() { "" } else { " (the model's; --baseline to change)" }
+                if a.run.baseline.is_some() { String::new() } else { format!(" ({whose}; --baseline to change)") }
             );
         }
     }
     let padding = if a.run.no_wrap { Padding::Edge } else { Padding::Wrap };
-    let settings = Settings::new(&info, &dataset, &sizes, padding, baseline, a.run.baseline.is_some());
+    let settings = Settings::new(&estimator, &dataset, &sizes, padding, baseline, a.run.baseline.is_some());
     if let Some(note) = &settings.resize_note {
         eprintln!("sd360: {note}");
     }
@@ -64,7 +64,9 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
             sizes: sizes.iter().map(|&(h, w)| [h, w]).collect(),
             meta: dataset.meta.clone(),
         },
-        model: ModelSummary::new(&source, &info),
+        method: estimator.method().name(),
+        model: source.as_ref().zip(estimator.info()).map(|(s, info)| ModelSummary::new(s, info)),
+        sgm: estimator.sgm_params().cloned(),
         evaluation: settings,
         backend: estimator.describe(),
         overall: evaluation.overall(),
@@ -91,6 +93,9 @@ fn check_args(a: &EvalArgs) -> Result<()> {
     if a.limit == Some(0) {
         bail!("--limit must be at least 1");
     }
+    if !(a.min_confidence.is_finite() && (0.0..=1.0).contains(&a.min_confidence)) {
+        bail!("--min-confidence must be in [0, 1], got {}", a.min_confidence);
+    }
     if !(a.error_max.is_finite() && a.error_max > 0.0) {
         bail!("--error-max must be a positive number of degrees, got {}", a.error_max);
     }
@@ -114,11 +119,11 @@ fn run(a: &EvalArgs, estimator: &mut Estimator, dataset: &Dataset, baseline: f64
         ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}")
             .expect("progress template"),
     );
-    let mut evaluation = Evaluation::new();
+    let mut evaluation = Evaluation::new(a.min_confidence);
     let result = (|| -> Result<()> {
         for sample in &dataset.samples {
             bar.set_message(sample.name.clone());
-            let r = eval::evaluate_sample(estimator, sample, baseline)?;
+            let r = eval::evaluate_sample(estimator, sample, baseline, a.min_confidence)?;
             if let Some(dir) = &a.error_maps {
                 let path = dir.join(format!("{}.disp_error.png", sample.name));
                 eval::write_error_map(&path, &r.prediction, &r.ground_truth, r.valid.as_ref(), a.error_max)?;
@@ -173,6 +178,11 @@ fn print_summary(a: &EvalArgs, r: &Report) {
     }
     let mean = format!("mean of {}", r.overall.images);
     println!("{mean:<name_width$} {}", metric_columns(&r.overall.metrics));
+    if let Some(c) = &r.overall.confident {
+        let label = format!("confidence >= {}", c.min_confidence);
+        println!("{label:<name_width$} {}", metric_columns(&c.metrics));
+        println!("pixels kept at confidence >= {}: {:.1} % (mean over the images)", c.min_confidence, 100.0 * c.kept);
+    }
     let counts = &r.overall.images_per_metric;
     if counts.values().any(|&c| c != r.dataset.images) {
         let list: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();

@@ -1,7 +1,7 @@
 //! `sd360 infer`: one pair, or every pair of two directories.
 
 use super::{check_ply_path, check_preview_path, estimator};
-use crate::args::{InferArgs, OutputKind};
+use crate::args::{InferArgs, MethodArg, OutputKind};
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use sd360_core::io::{color, maps, ply, preview};
@@ -17,6 +17,7 @@ struct Targets {
     disparity: Option<PathBuf>,
     preview: Option<PathBuf>,
     ply: Option<PathBuf>,
+    confidence: Option<PathBuf>,
 }
 
 impl Targets {
@@ -33,8 +34,16 @@ impl Targets {
         if let Some(p) = &self.ply {
             check_ply_path(p)?;
         }
-        if self.depth.is_none() && self.disparity.is_none() && self.preview.is_none() && self.ply.is_none() {
-            bail!("nothing to write: give -o DEPTH, --disparity, --preview or --ply");
+        if let Some(p) = &self.confidence {
+            maps::check_map_path(p)?;
+        }
+        if self.depth.is_none()
+            && self.disparity.is_none()
+            && self.preview.is_none()
+            && self.ply.is_none()
+            && self.confidence.is_none()
+        {
+            bail!("nothing to write: give -o DEPTH, --disparity, --preview, --ply or --confidence");
         }
         Ok(())
     }
@@ -51,7 +60,12 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         disparity: a.disparity.clone(),
         preview: a.preview.clone(),
         ply: a.ply.clone(),
+        confidence: a.confidence.clone(),
     };
+    let wants_confidence = a.confidence.is_some() || (a.top_dir.is_some() && a.outputs.contains(&OutputKind::Confidence));
+    if wants_confidence && a.run.method != MethodArg::Sgm {
+        bail!("only semi-global matching gives a confidence: add --method sgm");
+    }
     if a.top_dir.is_none() {
         single.check()?;
     }
@@ -95,6 +109,10 @@ fn write(e: &Estimate, top: &color::ColorImage, clouds: &CloudOptions, targets: 
         let cloud = pointcloud::from_depth(&e.depth, Some(top), clouds)?;
         ply::write_ply(p, &cloud, ply::PlyFormat::default())?;
     }
+    if let Some(p) = &targets.confidence {
+        let conf = e.confidence.as_ref().context("this method gives no confidence")?;
+        maps::write_map(p, conf, MapKind::Confidence)?;
+    }
     Ok(())
 }
 
@@ -137,6 +155,7 @@ fn directory(
             disparity: wants(OutputKind::Disparity).then(|| out("disparity", ext)),
             preview: wants(OutputKind::Preview).then(|| out("preview", "png")),
             ply: wants(OutputKind::Ply).then(|| out("cloud", "ply")),
+            confidence: wants(OutputKind::Confidence).then(|| out("confidence", ext)),
         };
         bar.set_message(stem.to_string());
         let bottom = bottom_dir.join(name);

@@ -46,6 +46,37 @@ pub struct SampleResult {
     pub ground_truth: ScalarMap,
     /// The sample's mask at the evaluation size, where the split has masks.
     pub valid: Option<ValidMask>,
+    /// The metrics over the confident pixels only, where the method gives a confidence.
+    pub confident: Option<ConfidentMetrics>,
+}
+
+/// Metrics over the pixels whose confidence reaches a threshold.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ConfidentMetrics {
+    pub metrics: ImageMetrics,
+    /// Of the pixels the disparity metrics count, the fraction kept.
+    pub kept: f64,
+}
+
+/// [`image_metrics`] over the pixels that count anyway (the split's mask, else a valid ground
+/// truth) and whose `confidence` is at least `threshold`.
+pub fn confident_metrics(
+    pred: &ScalarMap,
+    gt: &ScalarMap,
+    baseline: f64,
+    valid: Option<&ValidMask>,
+    confidence: &ScalarMap,
+    threshold: f32,
+) -> Result<ConfidentMetrics> {
+    let counts = |i: usize| metrics::disparity_valid(gt.data[i], valid.map(|m| m.data[i]));
+    let keep: Vec<bool> = (0..gt.data.len())
+        .map(|i| valid.map_or(gt.data[i] > 0.0, |m| m.data[i]) && confidence.data[i] >= threshold)
+        .collect();
+    let total = (0..gt.data.len()).filter(|&i| counts(i)).count();
+    let mask = ValidMask::new(gt.height, gt.width, keep);
+    let m = image_metrics(pred, gt, baseline, Some(&mask))?;
+    let kept = if total > 0 { m.disparity_pixels as f64 / total as f64 } else { f64::NAN };
+    Ok(ConfidentMetrics { metrics: m, kept })
 }
 
 impl SampleResult {
@@ -54,12 +85,18 @@ impl SampleResult {
     }
 }
 
-/// Reads one sample, brings it to the model's size, runs the estimator and scores the disparity
-/// (depth by Eq. 1 with `baseline` metres).
-pub fn evaluate_sample(estimator: &mut Estimator, sample: &Sample, baseline: f64) -> Result<SampleResult> {
+/// Reads one sample, brings it to the estimator's evaluation size (a network's trained size),
+/// runs the estimator and scores the disparity (depth by Eq. 1 with `baseline` metres); where the
+/// estimator gives a confidence, also over the pixels of at least `min_confidence`.
+pub fn evaluate_sample(
+    estimator: &mut Estimator,
+    sample: &Sample,
+    baseline: f64,
+    min_confidence: f32,
+) -> Result<SampleResult> {
     let LoadedSample { top, bottom, disparity, valid } = sample.load()?;
-    let (h, w) = (estimator.info.trained_height, estimator.info.trained_width);
     let source_size = (top.height, top.width);
+    let (h, w) = estimator.eval_size(top.height, top.width);
     let top = preprocess::resize_color(&top, h, w);
     let bottom = preprocess::resize_color(&bottom, h, w);
     let gt = dataset::resize_nearest(&disparity, h, w);
@@ -70,7 +107,12 @@ pub fn evaluate_sample(estimator: &mut Estimator, sample: &Sample, baseline: f64
         .map_err(|e| Error::data(&sample.top, format!("inference failed: {e}")))?;
     let seconds = start.elapsed().as_secs_f64();
     let metrics = image_metrics(&estimate.disparity, &gt, baseline, valid.as_ref())?;
+    let confident = match &estimate.confidence {
+        Some(conf) => Some(confident_metrics(&estimate.disparity, &gt, baseline, valid.as_ref(), conf, min_confidence)?),
+        None => None,
+    };
     Ok(SampleResult {
+        confident,
         name: sample.name.clone(),
         source_size,
         metrics,

@@ -7,6 +7,8 @@ use super::{Dataset, SampleResult};
 use crate::error::Result;
 use crate::io::write_atomic;
 use crate::model::ModelInfo;
+use crate::pipeline::Estimator;
+use crate::sgm::SgmParams;
 use crate::preprocess::Padding;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -28,6 +30,19 @@ pub struct ImageRecord {
     pub depth_pixels: usize,
     /// Seconds for the pair (pre-processing, network, post-processing; no file I/O).
     pub seconds: f64,
+    /// Over the confident pixels, where the method gives a confidence.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confident: Option<ConfidentRecord>,
+}
+
+/// Metrics over the pixels of at least the threshold confidence.
+#[derive(Debug, Clone, Serialize)]
+pub struct ConfidentRecord {
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    pub disparity_pixels: usize,
+    /// Fraction of the disparity metrics' pixels kept.
+    pub kept: f64,
 }
 
 /// Dataset means (of per-image figures, NaN images skipped per metric).
@@ -39,6 +54,18 @@ pub struct Overall {
     pub images: usize,
     /// Images behind each mean: those where the metric is defined.
     pub images_per_metric: BTreeMap<&'static str, usize>,
+    /// Means over the confident pixels, where the method gives a confidence.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confident: Option<ConfidentOverall>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ConfidentOverall {
+    #[serde(flatten)]
+    pub metrics: Metrics,
+    /// Mean over the images of the fraction of pixels kept.
+    pub kept: f64,
+    pub min_confidence: f32,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -57,15 +84,25 @@ pub struct Timing {
 pub struct Evaluation {
     pub images: Vec<ImageRecord>,
     averager: MetricAverager,
+    confident: MetricAverager,
+    kept: Vec<f64>,
+    min_confidence: f32,
 }
 
 impl Evaluation {
-    pub fn new() -> Self {
-        Self::default()
+    /// `min_confidence` is the threshold behind the confident figures (reported with them).
+    pub fn new(min_confidence: f32) -> Self {
+        Self { min_confidence, ..Self::default() }
     }
 
     pub fn add(&mut self, r: &SampleResult) {
         self.averager.add(&r.metrics.metrics);
+        if let Some(c) = &r.confident {
+            self.confident.add(&c.metrics.metrics);
+            if c.kept.is_finite() {
+                self.kept.push(c.kept);
+            }
+        }
         self.images.push(ImageRecord {
             name: r.name.clone(),
             height: r.source_size.0,
@@ -74,6 +111,11 @@ impl Evaluation {
             disparity_pixels: r.metrics.disparity_pixels,
             depth_pixels: r.metrics.depth_pixels,
             seconds: r.seconds,
+            confident: r.confident.map(|c| ConfidentRecord {
+                metrics: c.metrics.metrics,
+                disparity_pixels: c.metrics.disparity_pixels,
+                kept: c.kept,
+            }),
         });
     }
 
@@ -82,6 +124,15 @@ impl Evaluation {
             metrics: self.averager.mean(),
             images: self.averager.images(),
             images_per_metric: METRIC_NAMES.into_iter().zip(self.averager.counts()).collect(),
+            confident: (self.confident.images() > 0).then(|| ConfidentOverall {
+                metrics: self.confident.mean(),
+                kept: if self.kept.is_empty() {
+                    f64::NAN
+                } else {
+                    self.kept.iter().sum::<f64>() / self.kept.len() as f64
+                },
+                min_confidence: self.min_confidence,
+            }),
         }
     }
 
@@ -180,13 +231,16 @@ impl Settings {
     /// `sizes` are the dataset's distinct `(height, width)`; `baseline` is the one used, with
     /// `from_flag` when it overrides the model's.
     pub fn new(
-        info: &ModelInfo,
+        estimator: &Estimator,
         dataset: &Dataset,
         sizes: &[(usize, usize)],
         padding: Padding,
         baseline: f64,
         from_flag: bool,
     ) -> Self {
+        let Some(info) = estimator.info() else {
+            return Self::for_matcher(dataset, sizes, baseline, from_flag);
+        };
         let (h, w) = (info.trained_height, info.trained_width);
         let other: Vec<String> =
             sizes.iter().filter(|&&s| s != (h, w)).map(|(sh, sw)| format!("{sw}x{sh}")).collect();
@@ -235,6 +289,30 @@ impl Settings {
     }
 }
 
+impl Settings {
+    /// Semi-global matching runs at each pair's own size (its own height cap aside: it resizes
+    /// internally and back), with wrap-around paths and no padding.
+    fn for_matcher(dataset: &Dataset, sizes: &[(usize, usize)], baseline: f64, from_flag: bool) -> Self {
+        let (h, w) = sizes.first().copied().unwrap_or((0, 0));
+        Self {
+            resolution: [h, w],
+            resized: false,
+            resize_note: (sizes.len() > 1).then(|| "images of several sizes, each evaluated at its own".to_string()),
+            padding: "wrap",
+            pad_columns: 0,
+            baseline_m: baseline,
+            baseline_from: if from_flag { "--baseline" } else { "default" },
+            max_disparity_deg: MAX_DISPARITY_DEG,
+            depth_crop_fraction: CROP_FRACTION,
+            depth_crop_rows: crop_rows(h),
+            masks: dataset.masks,
+            valid_pixels: valid_pixels(dataset.masks),
+            precision: "integer costs, fp32 refinement",
+            python_equivalent: None,
+        }
+    }
+}
+
 /// The rule of [`super::metrics::disparity_valid`] and the depth metrics, in words.
 pub fn valid_pixels(masks: bool) -> &'static str {
     if masks {
@@ -270,7 +348,12 @@ impl Provenance {
 pub struct Report {
     pub format: &'static str,
     pub dataset: DatasetSummary,
-    pub model: ModelSummary,
+    /// `network` or `sgm`.
+    pub method: &'static str,
+    /// The network's model (absent for semi-global matching).
+    pub model: Option<ModelSummary>,
+    /// The matcher's settings (semi-global matching only).
+    pub sgm: Option<SgmParams>,
     pub evaluation: Settings,
     /// Which device and library ran the network.
     pub backend: String,
@@ -373,6 +456,7 @@ mod tests {
             disparity_pixels: 1,
             depth_pixels: 1,
             seconds,
+            confident: None,
         }
     }
 
@@ -393,7 +477,7 @@ mod tests {
 
     #[test]
     fn nan_is_null_in_json_and_timing_takes_the_median() {
-        let mut e = Evaluation::new();
+        let mut e = Evaluation::new(0.5);
         e.images = vec![record("0", [1.0; 4], 3.0), record("1", [1.0; 4], 1.0)];
         let t = e.timing(9.0);
         assert_eq!((t.median_s_per_pair, t.total_s, t.pairs), (2.0, 4.0, 2));

@@ -25,6 +25,7 @@ pub fn write_preview(path: &Path, map: &ScalarMap, kind: MapKind) -> Result<()> 
     let rgb = match kind {
         MapKind::Depth => colorize_depth(map),
         MapKind::Disparity => colorize_disparity(map),
+        MapKind::Confidence => map.data.iter().flat_map(|&v| [crate::io::color::unit_to_u8(v); 3]).collect(),
     };
     write_rgb8_png(path, map.width, map.height, &rgb)
 }

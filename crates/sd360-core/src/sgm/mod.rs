@@ -1,0 +1,193 @@
+//! Semi-global matching on the sphere: a training-free estimator for top-bottom pairs, next to
+//! the network.
+//!
+//! The columns of a top-bottom pair are its epipolar lines: top pixel `(r, c)` sees the point
+//! that the bottom camera sees at `(r − k, c)`, disparity `k · 180/H` degrees (SPEC section 1).
+//! Steps: census codes of both images ([`census`]), their Hamming distance per level, summed
+//! along 8 wrapping paths ([`aggregate`]), the best level and the bottom view's best level ([`select`]), a
+//! sub-level refinement on the images ([`subpixel`]), a consistency check, speckle removal, filling from the background
+//! and a median ([`filter`]), and a confidence from the cost margin and the check.
+//! Only the u16 sums `S` are held (`H·W·levels·2` bytes: 200 MB at 512x1024 and 68°), never a
+//! float volume. Inputs taller than [`SgmParams::max_rows`] are matched at that height and the
+//! result resized back (disparity in degrees does not depend on resolution).
+
+pub mod aggregate;
+pub mod census;
+pub mod filter;
+pub mod isa;
+pub mod select;
+pub mod subpixel;
+
+pub use aggregate::Paths;
+pub use isa::Isa;
+
+use crate::error::{Error, Result};
+use crate::io::color::ColorImage;
+use crate::map::ScalarMap;
+use crate::preprocess;
+use crate::resample;
+use serde::Serialize;
+
+/// The matcher's settings; the defaults were chosen on our photographic validation split.
+#[derive(Debug, Clone, Serialize)]
+pub struct SgmParams {
+    /// Largest disparity searched, degrees (the network's range is 68°).
+    pub max_disparity_deg: f64,
+    /// Taller inputs are matched at this many rows.
+    pub max_rows: usize,
+    /// Penalty for a one-level change between neighbours, census bits.
+    pub p1: u16,
+    /// Penalty for a larger jump, census bits, before lowering at edges.
+    pub p2: u16,
+    /// Grey-level difference (0-255) at which P2 is halved; 0 keeps P2 constant.
+    pub p2_edge_scale: f32,
+    pub paths: Paths,
+    /// Levels by which the top and bottom views may disagree and still be consistent.
+    pub consistency_levels: u16,
+    /// Regions smaller than this fraction of the image are removed as speckles.
+    pub speckle_fraction: f64,
+    /// Neighbours within this many levels belong to one region.
+    pub speckle_levels: f32,
+    /// The cost margin `(S₂ − S₁)/S₂` that gives confidence 1.
+    pub confidence_margin: f32,
+}
+
+impl Default for SgmParams {
+    fn default() -> Self {
+        Self {
+            max_disparity_deg: 68.0,
+            max_rows: 512,
+            p1: 10,
+            p2: 120,
+            p2_edge_scale: 20.0,
+            paths: Paths::Eight,
+            consistency_levels: 1,
+            speckle_fraction: 1.0 / 2000.0,
+            speckle_levels: 1.0,
+            confidence_margin: 0.1,
+        }
+    }
+}
+
+impl SgmParams {
+    pub fn check(&self) -> Result<()> {
+        let bad = |what: &str| Err(Error::Invalid(format!("sgm: {what}")));
+        if !(self.max_disparity_deg.is_finite() && self.max_disparity_deg > 0.0 && self.max_disparity_deg <= 180.0) {
+            return bad("the largest disparity must be in (0, 180] degrees");
+        }
+        if self.max_rows < 16 {
+            return bad("the matching height must be at least 16 rows");
+        }
+        if !(self.p1 < self.p2 && self.p2 <= 1000) {
+            return bad("penalties must satisfy P1 < P2 <= 1000");
+        }
+        if !(self.p2_edge_scale.is_finite() && self.p2_edge_scale >= 0.0) {
+            return bad("the P2 edge scale must be a non-negative number");
+        }
+        if !(self.speckle_fraction.is_finite() && (0.0..1.0).contains(&self.speckle_fraction)) {
+            return bad("the speckle fraction must be in [0, 1)");
+        }
+        if !(self.confidence_margin.is_finite() && self.confidence_margin > 0.0) {
+            return bad("the confidence margin must be positive");
+        }
+        Ok(())
+    }
+
+    /// Disparity levels at `rows` rows: one per row step, `0..=max`.
+    pub fn levels(&self, rows: usize) -> usize {
+        let per_degree = rows as f64 / 180.0;
+        ((self.max_disparity_deg * per_degree).floor() as usize + 1).clamp(1, rows)
+    }
+
+    pub fn summary(&self, isa: Isa) -> String {
+        format!(
+            "semi-global matching (census {}x{}, {} paths, P1 {} P2 {}, up to {}°, at most {} rows, {})",
+            census::WINDOW_W,
+            census::WINDOW_H,
+            match self.paths {
+                Paths::Four => 4,
+                Paths::Eight => 8,
+            },
+            self.p1,
+            self.p2,
+            self.max_disparity_deg,
+            self.max_rows,
+            isa.name()
+        )
+    }
+}
+
+/// What the matcher gives, at the input images' size.
+#[derive(Debug, Clone)]
+pub struct SgmOutput {
+    /// Degrees, dense (holes filled from the background); 0 only where no match can exist.
+    pub disparity: ScalarMap,
+    /// 0 (a guess: inconsistent, a speckle or a filled hole) to 1 (a distinct, consistent match).
+    pub confidence: ScalarMap,
+}
+
+/// Matches a pair; both images the same 2:1 size.
+pub fn estimate(top: &ColorImage, bottom: &ColorImage, params: &SgmParams, isa: Isa) -> Result<SgmOutput> {
+    params.check()?;
+    let (h, w) = (top.height, top.width);
+    if (h, w) != (bottom.height, bottom.width) || w != 2 * h || h < 16 {
+        return Err(Error::Invalid(format!(
+            "top {}x{} and bottom {}x{} must be one 2:1 size of at least 32x16",
+            top.width, top.height, bottom.width, bottom.height
+        )));
+    }
+    let hw = h.min(params.max_rows);
+    let ww = 2 * hw;
+    let (t, b) = if hw != h {
+        (preprocess::resize_color(top, hw, ww), preprocess::resize_color(bottom, hw, ww))
+    } else {
+        (top.clone(), bottom.clone())
+    };
+    let (disp, conf) = match_levels(&t, &b, params, isa);
+    let step = 180.0 / hw as f32;
+    let mut degrees: Vec<f32> = disp.iter().map(|&k| k * step).collect();
+    let mut conf = conf;
+    if hw != h {
+        degrees = resample::resize(&degrees, hw, ww, 1, h, w);
+        conf = resample::resize(&conf, hw, ww, 1, h, w);
+    }
+    Ok(SgmOutput { disparity: ScalarMap::new(h, w, degrees), confidence: ScalarMap::new(h, w, conf) })
+}
+
+/// Disparity in levels and confidence at the images' own size.
+pub fn match_levels(top: &ColorImage, bottom: &ColorImage, params: &SgmParams, isa: Isa) -> (Vec<f32>, Vec<f32>) {
+    let (h, w) = (top.height, top.width);
+    let levels = params.levels(h);
+    let grey_top = census::grey(top);
+    let grey_bottom = census::grey(bottom);
+    let pair = census::CensusPair::new(&grey_top, &grey_bottom, h, w, levels);
+    let pen = aggregate::Penalties::new(params.p1, params.p2, params.p2_edge_scale);
+    let acc = aggregate::aggregate(&pair, &grey_top, &pen, params.paths, isa);
+    let mut sel = select::select(&acc, h, w, levels);
+    drop(acc);
+    for (i, o) in subpixel::offsets(&grey_top, &grey_bottom, h, w, &sel.top_level).into_iter().enumerate() {
+        if let Some(o) = o {
+            sel.top[i] = sel.top_level[i] as f32 + o;
+        }
+    }
+    let mut status = sel.status(params.consistency_levels);
+    let mut valid: Vec<bool> = status.iter().map(|s| *s == filter::Status::Valid).collect();
+    let min_size = ((h * w) as f64 * params.speckle_fraction).round() as usize;
+    filter::remove_speckles(&sel.top, &mut valid, h, w, params.speckle_levels, min_size);
+    for (s, v) in status.iter_mut().zip(&valid) {
+        if !v && *s == filter::Status::Valid {
+            *s = filter::Status::Mismatched;
+        }
+    }
+    let mut disp = sel.top.clone();
+    match std::env::var("SGM_FILL").as_deref() {
+        Ok("none") => {}
+        Ok("columns") => filter::fill_columns(&mut disp, &valid, h, w),
+        _ => filter::fill_directional(&mut disp, &status, h, w, h / 2),
+    }
+    let disp = if std::env::var("SGM_MEDIAN").as_deref() == Ok("0") { disp } else { filter::median3(&disp, h, w) };
+    let conf = (0..h * w)
+        .map(|i| if valid[i] { (sel.margin[i] / params.confidence_margin).clamp(0.0, 1.0) } else { 0.0 })
+        .collect();
+    (disp, conf)
+}
