@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The shipped model on pairs it was not trained on, without ground truth: a picture to look at.
 
-    .venv/bin/python scripts/realworld_figure.py TOP_DIR BOTTOM_DIR [-o docs/figures/realworld.png]
+    .venv/bin/python scripts/realworld_figure.py TOP_DIR BOTTOM_DIR [-o docs/figures/realworld.png] [--methods network,sgm]
 
 runs `sd360 infer` over the matching file names of TOP_DIR and BOTTOM_DIR (for example the
 `image_up`/`image_down` folders of a dataset in the paper's layout, such as the real-world and
@@ -13,6 +13,7 @@ quantiles of each pair, since a picture of depth without a scale hides gross err
 from __future__ import annotations
 
 import argparse
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -21,7 +22,7 @@ import numpy as np
 from PIL import Image
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from readme_figures import ROOT, colour, label, read_depth, run  # noqa: E402
+from readme_figures import ROOT, colour, label, read_depth  # noqa: E402
 
 
 def main(argv=None) -> int:
@@ -35,6 +36,9 @@ def main(argv=None) -> int:
     p.add_argument("--width", type=int, default=512, help="width of each panel in the sheet")
     p.add_argument("--range", type=float, nargs=2, default=(0.5, 10.0), metavar=("NEAR", "FAR"),
                    help="depth colour scale in metres (log), the same for every row")
+    p.add_argument("--methods", default="network",
+                   help="comma-separated sd360 --method values, one depth column each (sgm adds its "
+                        "confidence); every run prints each pair's photometric ratio")
     a = p.parse_args(argv)
     for f in (a.top_dir, a.bottom_dir, a.sd360):
         if not f.exists():
@@ -43,22 +47,35 @@ def main(argv=None) -> int:
     if not names:
         raise SystemExit(f"{a.top_dir}, {a.bottom_dir}: no file names in common")
     h = a.width // 2  # panels are equirectangular, 2:1
-    rows = []
+    methods = [m.strip() for m in a.methods.split(",") if m.strip()]
+    rows = [[] for _ in names]
     with tempfile.TemporaryDirectory() as tmp:
-        model = ["--model", a.model] if a.model else []
-        run(a.sd360, "infer", "--top-dir", a.top_dir, "--bottom-dir", a.bottom_dir, "--out-dir", tmp,
-            "--outputs", "depth", "--threads", a.threads, *model)
-        for name in names:
-            stem = Path(name).stem
-            depth = read_depth(next(Path(tmp).glob(f"{stem}.depth.*")))
-            q = np.nanquantile(np.where(depth > 0, depth, np.nan), [0.05, 0.5, 0.95])
-            print(f"{name}: depth 5/50/95 % quantiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m")
+        for i, name in enumerate(names):
             top = np.asarray(Image.open(a.top_dir / name).convert("RGB"))
-            rows.append([
-                label(top, f"{name}: top image").resize((a.width, h)),
-                label(colour(depth, *a.range), f"depth, {a.range[0]:g}-{a.range[1]:g} m log scale").resize((a.width, h)),
-            ])
-    sheet = Image.new("RGB", (2 * a.width, len(rows) * h))
+            rows[i].append(label(top, f"{name}: top image").resize((a.width, h)))
+        for method in methods:
+            out = Path(tmp) / method
+            model = ["--model", a.model] if a.model and method == "network" else []
+            outputs = "depth,confidence" if method == "sgm" else "depth"
+            print(f"== --method {method}", flush=True)
+            args = [a.sd360, "infer", "--method", method, "--top-dir", a.top_dir, "--bottom-dir", a.bottom_dir,
+                    "--out-dir", out, "--outputs", outputs, "--photometric", "--threads", a.threads, *model]
+            proc = subprocess.run([str(x) for x in args], capture_output=True, text=True)
+            if proc.returncode:
+                raise SystemExit(f"{' '.join(map(str, args))} failed:\n{proc.stderr}")
+            print(proc.stdout, end="")
+            for i, name in enumerate(names):
+                stem = Path(name).stem
+                depth = read_depth(out / f"{stem}.depth.exr")
+                q = np.nanquantile(np.where(depth > 0, depth, np.nan), [0.05, 0.5, 0.95])
+                print(f"{name} ({method}): depth 5/50/95 % quantiles {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m")
+                text = f"{method}: depth, {a.range[0]:g}-{a.range[1]:g} m log scale"
+                rows[i].append(label(colour(depth, *a.range), text).resize((a.width, h)))
+                if method == "sgm":
+                    conf = read_depth(out / f"{stem}.confidence.exr")
+                    grey = (255 * np.clip(conf, 0, 1)).astype(np.uint8)
+                    rows[i].append(label(np.stack([grey] * 3, -1), "sgm: confidence 0-1").resize((a.width, h)))
+    sheet = Image.new("RGB", (len(rows[0]) * a.width, len(rows) * h))
     for r, row in enumerate(rows):
         for c, im in enumerate(row):
             sheet.paste(im, (c * a.width, r * h))

@@ -180,6 +180,11 @@ pub struct InferArgs {
     /// Colour-mapped depth preview (.png, near = warm).
     #[arg(long, conflicts_with = "top_dir")]
     pub preview: Option<PathBuf>,
+    /// Print each pair's photometric ratio (SPEC section 5: the bottom image warped into the
+    /// top view by the disparity, grey L1 over the error at zero disparity; lower explains
+    /// more) and the best constant disparity's, a sanity check for pairs without ground truth.
+    #[arg(long)]
+    pub photometric: bool,
     /// Confidence map, 0 (a guess) to 1 (.exr, .png × 65535, .npy); --method sgm only.
     #[arg(long, conflicts_with = "top_dir")]
     pub confidence: Option<PathBuf>,
@@ -311,6 +316,8 @@ pub enum BenchBackend {
     CpuPlain,
     /// Our WGSL kernels through wgpu (software adapters too, when named).
     Gpu,
+    /// Semi-global matching (`--method sgm`, no network) on a pair of the model's size.
+    Sgm,
 }
 
 #[derive(Debug, Args)]
@@ -324,7 +331,7 @@ pub struct BenchArgs {
     /// Untimed runs first.
     #[arg(long, default_value_t = 1)]
     pub warmup: usize,
-    /// Our backends to time (default: cpu, and gpu when a hardware adapter exists).
+    /// Our backends to time (default: cpu, gpu when a hardware adapter exists, and sgm).
     #[arg(long, value_delimiter = ',')]
     pub backends: Option<Vec<BenchBackend>>,
     /// CPU threads for every engine (0 = each engine's default; ours: one per core).

@@ -246,3 +246,41 @@ fn bad_input_is_named_in_one_line_and_leaves_no_report() {
     assert!(e.contains("image_down/1.png"), "{e}");
     assert_eq!(std::fs::read_dir(out.path()).unwrap().count(), 0, "nothing may be written");
 }
+
+#[test]
+fn sgm_is_evaluated_like_a_model_with_figures_over_its_confident_pixels() {
+    let out = tempfile::tempdir().unwrap();
+    let report = out.path().join("r.json");
+    let d = dataset().to_str().unwrap();
+    let stdout = ok(&sd360(&[
+        "eval",
+        "--data",
+        d,
+        "--method",
+        "sgm",
+        "--report",
+        report.to_str().unwrap(),
+        "--min-confidence",
+        "0.4",
+    ]));
+    let j: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(j["method"], "sgm");
+    assert!(j["model"].is_null());
+    assert_eq!(j["sgm"]["paths"], "eight");
+    assert_eq!(j["evaluation"]["resolution"], serde_json::json!([64, 128]));
+    assert!(j["backend"].as_str().unwrap().contains("semi-global matching"));
+    let all = j["overall"]["disp_mae"].as_f64().unwrap();
+    let sure = &j["overall"]["confident"];
+    assert_eq!(sure["min_confidence"], 0.4);
+    let kept = sure["kept"].as_f64().unwrap();
+    assert!(all.is_finite() && all < 5.0, "disparity MAE {all}°");
+    assert!(kept > 0.0 && kept <= 1.0 && sure["disp_mae"].as_f64().unwrap().is_finite(), "{sure}");
+    for i in j["images"].as_array().unwrap() {
+        let c = &i["confident"];
+        assert!(c["disparity_pixels"].as_u64().unwrap() <= i["disparity_pixels"].as_u64().unwrap());
+    }
+    assert!(stdout.contains("confidence >= 0.4") && stdout.contains("pixels kept"), "{stdout}");
+
+    let e = fails(&sd360(&["eval", "--data", d, "--method", "sgm", "--min-confidence", "1.5"]));
+    assert!(e.contains("--min-confidence must be in [0, 1]"), "{e}");
+}

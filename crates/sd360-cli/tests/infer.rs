@@ -180,3 +180,77 @@ fn default_model_on_the_example_pair() {
     assert!((0.3..30.0).contains(&median), "median depth {median} m is not a room's");
     assert!(ply.is_file() && preview.is_file());
 }
+
+#[test]
+fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
+    let dir = tempfile::tempdir().unwrap();
+    let (disp, conf) = (dir.path().join("d.npy"), dir.path().join("c.exr"));
+    let o = sd360(&[
+        p("infer"),
+        &repo("examples/top.png"),
+        &repo("examples/bottom.png"),
+        p("--method"),
+        p("sgm"),
+        p("--disparity"),
+        &disp,
+        p("--confidence"),
+        &conf,
+        p("--photometric"),
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{stderr}");
+    assert!(stderr.contains("semi-global matching"), "{stderr}");
+    // The photometric line: the map explains more than the best constant disparity.
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    let numbers: Vec<f64> = stdout
+        .split(|ch: char| !(ch.is_ascii_digit() || ch == '.'))
+        .filter_map(|t| t.parse().ok())
+        .collect();
+    assert!(stdout.contains("photometric ratio") && numbers.len() >= 3, "{stdout}");
+    let (ratio, best_constant) = (numbers[numbers.len() - 3], numbers[numbers.len() - 1]);
+    assert!(ratio < best_constant, "{stdout}");
+
+    let d = maps::read_map(&disp, MapKind::Disparity).unwrap();
+    let c = maps::read_map(&conf, MapKind::Confidence).unwrap();
+    let file = std::fs::File::open(repo("examples/disparity_gt.npy")).unwrap();
+    let gt: ndarray::ArrayD<f32> = ndarray_npy::ReadNpyExt::read_npy(file).unwrap();
+    assert!(c.data.iter().all(|v| (0.0..=1.0).contains(v)));
+    let (mut all, mut n, mut sure, mut m) = (0.0f64, 0usize, 0.0f64, 0usize);
+    for ((&p, &g), &k) in d.data.iter().zip(gt.iter()).zip(&c.data) {
+        if g > 0.0 {
+            let e = (p - g).abs() as f64;
+            (all, n) = (all + e, n + 1);
+            if k >= 0.5 {
+                (sure, m) = (sure + e, m + 1);
+            }
+        }
+    }
+    let (mae, sure_mae, kept) = (all / n as f64, sure / m as f64, m as f64 / n as f64);
+    // Measured 2026-12-16: 0.51° over all pixels, 0.17° over the 47 % of confidence >= 0.5.
+    assert!(mae < 0.8, "disparity MAE {mae}°");
+    assert!(sure_mae < 0.5 * mae && kept > 0.3, "confident: {sure_mae}° on {kept} of the pixels");
+}
+
+#[test]
+fn confidence_needs_the_matcher_and_model_flags_the_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let conf = dir.path().join("c.exr");
+    let args = |extra: &[&Path]| {
+        let mut v: Vec<&Path> = vec![p("infer"), p("examples/top.png"), p("examples/bottom.png")];
+        v.extend_from_slice(extra);
+        v.iter().map(|x| x.to_path_buf()).collect::<Vec<_>>()
+    };
+    for (extra, message) in [
+        (args(&[p("--confidence"), &conf]), "add --method sgm"),
+        (args(&[p("--method"), p("sgm"), p("--model"), p("m.onnx"), p("-o"), &conf]), "semi-global matching has no weights"),
+        (args(&[p("--sgm-p1"), p("5"), p("-o"), &conf]), "--sgm-* settings are for --method sgm"),
+        (args(&[p("--method"), p("sgm"), p("--sgm-p1"), p("200"), p("-o"), &conf]), "P1 < P2"),
+    ] {
+        let refs: Vec<&Path> = extra.iter().map(|x| x.as_path()).collect();
+        let o = Command::new(env!("CARGO_BIN_EXE_sd360")).current_dir(repo("")).args(&refs).output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{stderr}");
+        assert!(stderr.contains(message), "{stderr}");
+        assert!(!conf.exists());
+    }
+}

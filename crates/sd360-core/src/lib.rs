@@ -5,6 +5,7 @@
 //! - [`io`]: colour images in (PNG/JPEG), depth/disparity maps out (EXR, 16-bit PNG, NPY), colour-mapped
 //!   previews and PLY point clouds, every file written atomically.
 //! - [`sgm`]: semi-global matching, the training-free estimator beside the network.
+//! - [`photometric`]: the photometric check for pairs without ground truth (SPEC section 5).
 //! - [`eval`]: a model's paper metrics on a dataset split, as the Python trainer validates.
 
 pub mod backend;
@@ -14,6 +15,7 @@ pub mod geometry;
 pub mod io;
 pub mod map;
 pub mod model;
+pub mod photometric;
 pub mod pipeline;
 pub mod pointcloud;
 pub mod preprocess;

@@ -44,11 +44,16 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let start = Instant::now();
     let model = Model::from_path(&a.model)?;
     let info = model.info.clone();
+    if a.backend == BenchBackend::Sgm {
+        drop(model);
+        return sgm_worker(a, &info);
+    }
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
         BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
+        BenchBackend::Sgm => unreachable!("handled above"),
         BenchBackend::Gpu => {
             let options = backend::wgpu::GpuOptions { allow_software: true, ..Default::default() };
             let gpu = backend::wgpu::WgpuBackend::new(&model, &options)?;
@@ -125,6 +130,61 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
 }
 
 const MIB: f64 = 1024.0 * 1024.0;
+
+/// Semi-global matching at the model's size: the matcher alone (`network` in the report, so
+/// that the table lines it up with the backends) and the whole estimate with depth.
+fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Result<()> {
+    use sd360_core::sgm::{self, Isa, SgmParams};
+    let (top, bottom) = synthetic_pair(info.trained_height, info.trained_width);
+    let params = SgmParams::default();
+    let mut estimator = Estimator::sgm(params.clone(), a.threads)?;
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
+    let rss_setup = vm_hwm_mib();
+    crate::heap::take_peak();
+    let mut disparity = Vec::new();
+    for i in 0..a.warmup {
+        let t = Instant::now();
+        disparity = pool.install(|| sgm::estimate(&top, &bottom, &params, Isa::detect()))?.disparity.data;
+        eprintln!("warm-up {}/{}: {:.2} s", i + 1, a.warmup, t.elapsed().as_secs_f64());
+    }
+    let mut matcher = Vec::with_capacity(a.runs);
+    for i in 0..a.runs {
+        let t = Instant::now();
+        disparity = std::hint::black_box(pool.install(|| sgm::estimate(&top, &bottom, &params, Isa::detect()))?)
+            .disparity
+            .data;
+        matcher.push(t.elapsed().as_secs_f64());
+        eprintln!("matcher {}/{}: {:.2} s", i + 1, a.runs, matcher[i]);
+    }
+    let peak_matcher = vm_hwm_mib();
+    let heap_peak = crate::heap::take_peak() as f64 / MIB;
+    let mut estimate = Vec::with_capacity(a.runs);
+    for i in 0..a.runs {
+        let t = Instant::now();
+        std::hint::black_box(estimator.estimate(&top, &bottom, None)?);
+        estimate.push(t.elapsed().as_secs_f64());
+        eprintln!("estimate {}/{}: {:.2} s", i + 1, a.runs, estimate[i]);
+    }
+    let (mean, std) = mean_std(&disparity);
+    let report = json!({
+        "backend": "sgm",
+        "describe": estimator.describe(),
+        "image_hw": [info.trained_height, info.trained_width],
+        "input_hw": [info.trained_height, info.trained_width],
+        "threads": a.threads,
+        "warmup": a.warmup,
+        "load_s": 0.0,
+        "network": summary(&matcher),
+        "estimate": summary(&estimate),
+        "rss_setup_mib": rss_setup,
+        "peak_network_mib": peak_matcher,
+        "heap_peak_network_mib": heap_peak,
+        "peak_mib": vm_hwm_mib(),
+        "disparity": {"mean_deg": mean, "std_deg": std, "finite": disparity.iter().all(|v| v.is_finite())},
+    });
+    println!("{report}");
+    Ok(())
+}
 
 /// `cpu` is tract with our graph rewrites and kernels, `cpu-avx2` the same on the AVX2 kernels,
 /// `cpu-tract-conv` the rewrites on tract's convolutions, `cpu-plain` the export as it is.
@@ -223,6 +283,7 @@ fn backend_name(b: BenchBackend) -> &'static str {
         BenchBackend::CpuTractConv => "cpu-tract-conv",
         BenchBackend::CpuPlain => "cpu-plain",
         BenchBackend::Gpu => "gpu",
+        BenchBackend::Sgm => "sgm",
     }
 }
 
@@ -455,7 +516,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                 .arg(backend_name(b))
                 .args(["--runs", &a.runs.to_string(), "--warmup", &a.warmup.to_string()])
                 .args(["--threads", &a.threads.to_string()]);
-            if a.profile && b != BenchBackend::Gpu {
+            if a.profile && !matches!(b, BenchBackend::Gpu | BenchBackend::Sgm) {
                 cmd.arg("--profile");
             }
             let result = run_child(cmd, &bar).and_then(|out| {
@@ -465,8 +526,9 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
             bar.inc(1);
             match result {
                 Ok(w) => {
+                    let first = if b == BenchBackend::Sgm { "matcher" } else { "network" };
                     for (kind, key, peak_key) in
-                        [("network", "network", "peak_network_mib"), ("estimate", "estimate", "peak_mib")]
+                        [(first, "network", "peak_network_mib"), ("estimate", "estimate", "peak_mib")]
                     {
                         let s = &w[key];
                         rows.push(Row {
@@ -609,7 +671,7 @@ fn choose_backends(a: &BenchArgs, notes: &mut Vec<String>) -> Vec<BenchBackend> 
     let adapters = backend::wgpu::context::adapters();
     let infos: Vec<_> = adapters.iter().map(|a| a.get_info()).collect();
     if infos.iter().any(|i| !backend::wgpu::context::is_software(i)) {
-        vec![BenchBackend::Cpu, BenchBackend::Gpu]
+        vec![BenchBackend::Cpu, BenchBackend::Gpu, BenchBackend::Sgm]
     } else {
         let names: Vec<String> = infos.iter().map(backend::wgpu::context::describe_adapter).collect();
         notes.push(if names.is_empty() {
@@ -617,7 +679,7 @@ fn choose_backends(a: &BenchArgs, notes: &mut Vec<String>) -> Vec<BenchBackend> 
         } else {
             format!("gpu not timed: only software adapters ({}); --backends gpu forces it", names.join(", "))
         });
-        vec![BenchBackend::Cpu]
+        vec![BenchBackend::Cpu, BenchBackend::Sgm]
     }
 }
 

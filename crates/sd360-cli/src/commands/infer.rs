@@ -5,6 +5,7 @@ use crate::args::{InferArgs, MethodArg, OutputKind};
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use sd360_core::io::{color, maps, ply, preview};
+use sd360_core::photometric::{self, Photometric};
 use sd360_core::pipeline::{Estimate, Estimator};
 use sd360_core::pointcloud::{self, CloudOptions};
 use sd360_core::MapKind;
@@ -75,24 +76,40 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         (Some(t), Some(b), Some(o)) => directory(a, &mut estimator, &clouds, t, b, o),
         _ => {
             let (top, bottom) = (a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap());
-            pair(&mut estimator, a.run.baseline, &clouds, top, bottom, &single)
+            if let Some(p) = pair(a, &mut estimator, &clouds, top, bottom, &single)? {
+                println!("{}", photometric_line(&top.display().to_string(), &p));
+            }
+            Ok(())
         }
     }
 }
 
+/// Runs one pair and writes its outputs; returns its photometric figures when asked for them.
 fn pair(
+    a: &InferArgs,
     estimator: &mut Estimator,
-    baseline: Option<f64>,
     clouds: &CloudOptions,
     top: &Path,
     bottom: &Path,
     targets: &Targets,
-) -> Result<()> {
+) -> Result<Option<Photometric>> {
     let (t, b) = color::read_pair(top, bottom)?;
     let estimate = estimator
-        .estimate(&t, &b, baseline)
+        .estimate(&t, &b, a.run.baseline)
         .with_context(|| format!("{} + {}", top.display(), bottom.display()))?;
-    write(&estimate, &t, clouds, targets)
+    write(&estimate, &t, clouds, targets)?;
+    if !a.photometric {
+        return Ok(None);
+    }
+    let p = photometric::check(&t, &b, &estimate.disparity)?;
+    Ok(Some(p))
+}
+
+fn photometric_line(name: &str, p: &Photometric) -> String {
+    format!(
+        "{name}: photometric ratio {:.3} (best constant disparity {:.2}°: {:.3})",
+        p.ratio, p.best_constant_deg, p.best_constant_ratio
+    )
 }
 
 fn write(e: &Estimate, top: &color::ColorImage, clouds: &CloudOptions, targets: &Targets) -> Result<()> {
@@ -145,6 +162,7 @@ fn directory(
             .expect("progress template"),
     );
     let mut failed = 0;
+    let mut ratios = Vec::new();
     for top in &tops {
         let name = top.file_name().expect("listed file has a name");
         let stem = top.file_stem().expect("listed file has a stem").to_string_lossy();
@@ -160,10 +178,14 @@ fn directory(
         bar.set_message(stem.to_string());
         let bottom = bottom_dir.join(name);
         let result = if bottom.is_file() {
-            pair(estimator, a.run.baseline, clouds, top, &bottom, &targets)
+            pair(a, estimator, clouds, top, &bottom, &targets)
         } else {
             Err(anyhow::anyhow!("{}: no bottom image for {}", bottom.display(), top.display()))
         };
+        if let Ok(Some(p)) = &result {
+            bar.suspend(|| println!("{}", photometric_line(&stem, p)));
+            ratios.push(p.ratio);
+        }
         if let Err(e) = result {
             failed += 1;
             // `suspend` prints whether or not the bar is drawn (`println` is silent when stderr is
@@ -175,6 +197,9 @@ fn directory(
     bar.finish_and_clear();
     let done = tops.len() - failed;
     eprintln!("sd360: {done} of {} pairs written to {}", tops.len(), out_dir.display());
+    if !ratios.is_empty() {
+        println!("mean photometric ratio of {} pairs: {:.3}", ratios.len(), ratios.iter().sum::<f64>() / ratios.len() as f64);
+    }
     if failed > 0 {
         bail!("{failed} of {} pairs failed (listed above)", tops.len());
     }

@@ -1,5 +1,5 @@
-//! Clean-up of a disparity map in levels: small speckles removed, holes filled from the
-//! background along the epipolar line (the column), a 3x3 median.
+//! Clean-up of a disparity map in levels: small speckles removed, holes filled from what
+//! surrounds them (background for occlusions), a 3x3 median.
 
 /// Marks as invalid the 4-connected regions (longitude wrapping) of valid pixels whose
 /// neighbouring values differ by at most `max_diff` that have fewer than `min_size` pixels:
@@ -97,36 +97,6 @@ pub fn fill_directional(disp: &mut [f32], status: &[Status], h: usize, w: usize,
     }
 }
 
-/// Fills invalid pixels from the nearest valid ones above and below in the same column, taking
-/// the smaller disparity (the farther surface: what an occlusion hides is background). A column
-/// with no valid pixel stays 0.
-pub fn fill_columns(disp: &mut [f32], valid: &[bool], h: usize, w: usize) {
-    for c in 0..w {
-        let mut r = 0;
-        while r < h {
-            if valid[r * w + c] {
-                r += 1;
-                continue;
-            }
-            let start = r;
-            while r < h && !valid[r * w + c] {
-                r += 1;
-            }
-            let above = (start > 0).then(|| disp[(start - 1) * w + c]);
-            let below = (r < h).then(|| disp[r * w + c]);
-            let v = match (above, below) {
-                (Some(a), Some(b)) => a.min(b),
-                (Some(a), None) => a,
-                (None, Some(b)) => b,
-                (None, None) => 0.0,
-            };
-            for rr in start..r {
-                disp[rr * w + c] = v;
-            }
-        }
-    }
-}
-
 /// 3x3 median, longitude wrapping, rows clamped at the poles.
 pub fn median3(disp: &[f32], h: usize, w: usize) -> Vec<f32> {
     let mut out = vec![0f32; h * w];
@@ -166,12 +136,21 @@ mod tests {
         remove_speckles(&d, &mut valid, h, w, 1.0, 3);
         assert!(!valid[2 * w + 3]);
         assert_eq!(valid.iter().filter(|v| !**v).count(), 1);
-        // An occlusion hole across the edge takes the far side's value.
-        valid[3 * w + 1] = false;
-        valid[4 * w + 1] = false;
-        fill_columns(&mut d, &valid, h, w);
+        // An occlusion hole across the edge takes the far side's value, the speckle its
+        // surroundings'.
+        let mut status: Vec<Status> = valid.iter().map(|&v| if v { Status::Valid } else { Status::Mismatched }).collect();
+        status[3 * w + 1] = Status::Occluded;
+        status[4 * w + 1] = Status::Occluded;
+        fill_directional(&mut d, &status, h, w, h);
         assert_eq!(d[2 * w + 3], 2.0);
         assert_eq!((d[3 * w + 1], d[4 * w + 1]), (2.0, 2.0));
+        // Mismatched instead, the lower pixel takes the median of what it sees: the floor.
+        let mut d2 = d.clone();
+        d2[4 * w + 1] = 30.0;
+        status[3 * w + 1] = Status::Mismatched;
+        status[4 * w + 1] = Status::Mismatched;
+        fill_directional(&mut d2, &status, h, w, h);
+        assert_eq!(d2[4 * w + 1], 9.0);
     }
 
     #[test]

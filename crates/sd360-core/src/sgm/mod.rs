@@ -28,7 +28,8 @@ use crate::preprocess;
 use crate::resample;
 use serde::Serialize;
 
-/// The matcher's settings; the defaults were chosen on our photographic validation split.
+/// The matcher's settings; the defaults were chosen on 20 pairs of our photographic validation
+/// split (P1 5-20 and P2 60-250 all gave 1.04-1.28° disparity MAE there; 4 paths 3 % worse).
 #[derive(Debug, Clone, Serialize)]
 pub struct SgmParams {
     /// Largest disparity searched, degrees (the network's range is 68°).
@@ -48,7 +49,10 @@ pub struct SgmParams {
     pub speckle_fraction: f64,
     /// Neighbours within this many levels belong to one region.
     pub speckle_levels: f32,
-    /// The cost margin `(S₂ − S₁)/S₂` that gives confidence 1.
+    /// The cost margin `(S₂ − S₁)/S₂` that gives confidence 1 (confidence grows linearly with
+    /// it). At 0.7, confidence 0.5 kept the better half of the consistent pixels of our
+    /// photographic validation split; the margin ranked pixels by error better than the local
+    /// contrast or their product did.
     pub confidence_margin: f32,
 }
 
@@ -64,7 +68,7 @@ impl Default for SgmParams {
             consistency_levels: 1,
             speckle_fraction: 1.0 / 2000.0,
             speckle_levels: 1.0,
-            confidence_margin: 0.1,
+            confidence_margin: 0.7,
         }
     }
 }
@@ -180,12 +184,8 @@ pub fn match_levels(top: &ColorImage, bottom: &ColorImage, params: &SgmParams, i
         }
     }
     let mut disp = sel.top.clone();
-    match std::env::var("SGM_FILL").as_deref() {
-        Ok("none") => {}
-        Ok("columns") => filter::fill_columns(&mut disp, &valid, h, w),
-        _ => filter::fill_directional(&mut disp, &status, h, w, h / 2),
-    }
-    let disp = if std::env::var("SGM_MEDIAN").as_deref() == Ok("0") { disp } else { filter::median3(&disp, h, w) };
+    filter::fill_directional(&mut disp, &status, h, w, h / 2);
+    let disp = filter::median3(&disp, h, w);
     let conf = (0..h * w)
         .map(|i| if valid[i] { (sel.margin[i] / params.confidence_margin).clamp(0.0, 1.0) } else { 0.0 })
         .collect();
