@@ -11,12 +11,21 @@ use crate::io::color::ColorImage;
 use crate::map::ScalarMap;
 
 fn grey(img: &ColorImage) -> Vec<f32> {
-    img.data.chunks_exact(3).map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).collect()
+    img.data
+        .chunks_exact(3)
+        .map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2])
+        .collect()
 }
 
 /// Mean grey L1 error of the warped bottom image, over the cropped rows, for the disparity
 /// `disparity(r, c)` in degrees.
-fn warp_error(top: &[f32], bottom: &[f32], h: usize, w: usize, disparity: impl Fn(usize, usize) -> f32) -> f64 {
+fn warp_error(
+    top: &[f32],
+    bottom: &[f32],
+    h: usize,
+    w: usize,
+    disparity: impl Fn(usize, usize) -> f32,
+) -> f64 {
     let crop = crop_rows(h);
     let rows_per_degree = h as f32 / 180.0;
     let (mut sum, mut n) = (0f64, 0usize);
@@ -54,12 +63,16 @@ pub fn check(top: &ColorImage, bottom: &ColorImage, disparity: &ScalarMap) -> Re
         )));
     }
     if h < 8 {
-        return Err(Error::Invalid("photometric check: fewer than 8 rows".into()));
+        return Err(Error::Invalid(
+            "photometric check: fewer than 8 rows".into(),
+        ));
     }
     let (t, b) = (grey(top), grey(bottom));
     let zero = warp_error(&t, &b, h, w, |_, _| 0.0);
     if zero <= 0.0 {
-        return Err(Error::Invalid("photometric check: the two images are identical".into()));
+        return Err(Error::Invalid(
+            "photometric check: the two images are identical".into(),
+        ));
     }
     let ratio = warp_error(&t, &b, h, w, |r, c| disparity.data[r * w + c]) / zero;
     let (mut best_deg, mut best) = (0.0, 1.0);
@@ -70,7 +83,11 @@ pub fn check(top: &ColorImage, bottom: &ColorImage, disparity: &ScalarMap) -> Re
             (best_deg, best) = (d as f64, e);
         }
     }
-    Ok(Photometric { ratio, best_constant_deg: best_deg, best_constant_ratio: best })
+    Ok(Photometric {
+        ratio,
+        best_constant_deg: best_deg,
+        best_constant_ratio: best,
+    })
 }
 
 #[cfg(test)]
@@ -81,7 +98,9 @@ mod tests {
     fn the_right_constant_disparity_explains_a_shifted_pair() {
         // Bottom row r − 3 holds what top row r sees: a disparity of 3 rows = 3·180/H degrees.
         let (h, w) = (60, 120);
-        let tex = |r: usize, c: usize| ((r * 7 + c * 3) % 11) as f32 / 11.0 + ((r / 4 + c / 5) % 2) as f32 * 0.3;
+        let tex = |r: usize, c: usize| {
+            ((r * 7 + c * 3) % 11) as f32 / 11.0 + ((r / 4 + c / 5) % 2) as f32 * 0.3
+        };
         let mut top = Vec::new();
         let mut bottom = Vec::new();
         for r in 0..h {
@@ -92,13 +111,24 @@ mod tests {
                 bottom.extend([u, u, u]);
             }
         }
-        let top = ColorImage { height: h, width: w, data: top };
-        let bottom = ColorImage { height: h, width: w, data: bottom };
+        let top = ColorImage {
+            height: h,
+            width: w,
+            data: top,
+        };
+        let bottom = ColorImage {
+            height: h,
+            width: w,
+            data: bottom,
+        };
         let d = 3.0 * 180.0 / h as f32;
         let right = ScalarMap::new(h, w, vec![d; h * w]);
         let p = check(&top, &bottom, &right).unwrap();
         assert!(p.ratio < 1e-6, "{p:?}");
-        assert!((p.best_constant_deg - d as f64).abs() < 1e-6 && p.best_constant_ratio < 1e-6, "{p:?}");
+        assert!(
+            (p.best_constant_deg - d as f64).abs() < 1e-6 && p.best_constant_ratio < 1e-6,
+            "{p:?}"
+        );
         let none = ScalarMap::new(h, w, vec![0.0; h * w]);
         assert!((check(&top, &bottom, &none).unwrap().ratio - 1.0).abs() < 1e-12);
     }

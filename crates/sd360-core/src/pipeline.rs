@@ -39,8 +39,16 @@ impl Method {
 }
 
 enum Engine {
-    Network { info: ModelInfo, backend: Box<dyn Backend>, padding: Padding },
-    Sgm { params: SgmParams, isa: Isa, pool: rayon::ThreadPool },
+    Network {
+        info: ModelInfo,
+        backend: Box<dyn Backend>,
+        padding: Padding,
+    },
+    Sgm {
+        params: SgmParams,
+        isa: Isa,
+        pool: rayon::ThreadPool,
+    },
 }
 
 pub struct Estimator {
@@ -50,7 +58,13 @@ pub struct Estimator {
 impl Estimator {
     /// The network of `info` on `backend`.
     pub fn new(info: ModelInfo, backend: Box<dyn Backend>, padding: Padding) -> Self {
-        Self { engine: Engine::Network { info, backend, padding } }
+        Self {
+            engine: Engine::Network {
+                info,
+                backend,
+                padding,
+            },
+        }
     }
 
     /// Semi-global matching with `params`, on the best vector instructions of this CPU and
@@ -61,7 +75,13 @@ impl Estimator {
             .num_threads(threads)
             .build()
             .map_err(|e| Error::Invalid(format!("cannot start {threads} threads: {e}")))?;
-        Ok(Self { engine: Engine::Sgm { params, isa: Isa::detect(), pool } })
+        Ok(Self {
+            engine: Engine::Sgm {
+                params,
+                isa: Isa::detect(),
+                pool,
+            },
+        })
     }
 
     pub fn method(&self) -> Method {
@@ -94,20 +114,30 @@ impl Estimator {
     /// The size at which a `(height, width)` pair is best evaluated: the network's trained size
     /// (as its trainer validates), the pair's own for the matcher.
     pub fn eval_size(&self, height: usize, width: usize) -> (usize, usize) {
-        self.info().map_or((height, width), |i| (i.trained_height, i.trained_width))
+        self.info()
+            .map_or((height, width), |i| (i.trained_height, i.trained_width))
     }
 
     pub fn describe(&self) -> String {
         match &self.engine {
             Engine::Network { backend, .. } => backend.describe(),
             Engine::Sgm { params, isa, pool } => {
-                format!("{} on the CPU, {} threads", params.summary(*isa), pool.current_num_threads())
+                format!(
+                    "{} on the CPU, {} threads",
+                    params.summary(*isa),
+                    pool.current_num_threads()
+                )
             }
         }
     }
 
     /// Depth for the top camera; `baseline` overrides the default (metres).
-    pub fn estimate(&mut self, top: &ColorImage, bottom: &ColorImage, baseline: Option<f64>) -> Result<Estimate> {
+    pub fn estimate(
+        &mut self,
+        top: &ColorImage,
+        bottom: &ColorImage,
+        baseline: Option<f64>,
+    ) -> Result<Estimate> {
         if (top.height, top.width) != (bottom.height, bottom.width) || top.width != 2 * top.height {
             return Err(Error::Invalid(format!(
                 "top {}x{} and bottom {}x{} must be one 2:1 size",
@@ -116,17 +146,29 @@ impl Estimator {
         }
         let baseline = baseline.unwrap_or(self.default_baseline());
         match &mut self.engine {
-            Engine::Network { info, backend, padding } => {
+            Engine::Network {
+                info,
+                backend,
+                padding,
+            } => {
                 let input = preprocess::prepare(top, bottom, info, *padding);
                 let output = backend.run(&input)?;
                 let disparity = preprocess::finish(&output.disparity, info, top.height, top.width);
                 let depth = disparity.disparity_to_depth(baseline);
-                Ok(Estimate { disparity, depth, confidence: None })
+                Ok(Estimate {
+                    disparity,
+                    depth,
+                    confidence: None,
+                })
             }
             Engine::Sgm { params, isa, pool } => {
                 let out = pool.install(|| sgm::estimate(top, bottom, params, *isa))?;
                 let depth = out.disparity.disparity_to_depth(baseline);
-                Ok(Estimate { disparity: out.disparity, depth, confidence: Some(out.confidence) })
+                Ok(Estimate {
+                    disparity: out.disparity,
+                    depth,
+                    confidence: Some(out.confidence),
+                })
             }
         }
     }

@@ -2,7 +2,7 @@
 //! pairs made with a known disparity.
 
 use sd360_core::io::color::ColorImage;
-use sd360_core::sgm::aggregate::{aggregate, wrap_warmup, Penalties, Paths};
+use sd360_core::sgm::aggregate::{aggregate, wrap_warmup, Paths, Penalties};
 use sd360_core::sgm::census::{CensusPair, COST_MAX};
 use sd360_core::sgm::{self, Isa, SgmParams};
 
@@ -10,7 +10,9 @@ use sd360_core::sgm::{self, Isa, SgmParams};
 /// (periodic), in [0, 1], with a smooth component so that sub-pixel shifts are seen.
 fn texture(theta_deg: f64, lon_deg: f64, seed: u64) -> f32 {
     let hash = |a: i64, b: i64| {
-        let mut x = (a as u64).wrapping_mul(0x9E3779B97F4A7C15) ^ (b as u64).wrapping_mul(0xC2B2AE3D27D4EB4F) ^ seed;
+        let mut x = (a as u64).wrapping_mul(0x9E3779B97F4A7C15)
+            ^ (b as u64).wrapping_mul(0xC2B2AE3D27D4EB4F)
+            ^ seed;
         x ^= x >> 31;
         x = x.wrapping_mul(0xBF58476D1CE4E5B9);
         x ^= x >> 29;
@@ -27,7 +29,11 @@ fn texture(theta_deg: f64, lon_deg: f64, seed: u64) -> f32 {
         + cell(iu + 1, iv) * fu * (1.0 - fv)
         + cell(iu, iv + 1) * (1.0 - fu) * fv
         + cell(iu + 1, iv + 1) * fu * fv;
-    (0.7 * n + 0.3 * (0.5 + 0.5 * (theta_deg.to_radians() * 7.0).sin() * (lon_deg.to_radians() * 5.0).cos())) as f32
+    (0.7 * n
+        + 0.3
+            * (0.5
+                + 0.5 * (theta_deg.to_radians() * 7.0).sin() * (lon_deg.to_radians() * 5.0).cos()))
+        as f32
 }
 
 fn theta_deg(r: usize, h: usize) -> f64 {
@@ -48,7 +54,11 @@ fn image(h: usize, f: impl Fn(f64, f64) -> f32) -> ColorImage {
             data.extend([v, v, v]);
         }
     }
-    ColorImage { height: h, width: w, data }
+    ColorImage {
+        height: h,
+        width: w,
+        data,
+    }
 }
 
 /// A top-bottom pair of one textured sphere at a constant disparity: the bottom camera sees at
@@ -107,7 +117,9 @@ fn textbook(pair: &CensusPair, grey: &[u8], pen: &Penalties, paths: Paths) -> Ve
                     };
                     let l = match &prev {
                         None => (0..d).map(|k| c_at(r, c, k)).collect(),
-                        Some((p, pc)) => step(p, r, c, pen.p2(grey[r * w + c], grey[r * w + pc]) as i64),
+                        Some((p, pc)) => {
+                            step(p, r, c, pen.p2(grey[r * w + c], grey[r * w + pc]) as i64)
+                        }
                     };
                     if i >= warm {
                         for k in 0..d {
@@ -119,7 +131,11 @@ fn textbook(pair: &CensusPair, grey: &[u8], pen: &Penalties, paths: Paths) -> Ve
             }
         } else {
             let mut l_all = vec![Vec::new(); h * w];
-            let rows: Vec<usize> = if dr == 1 { (0..h).collect() } else { (0..h).rev().collect() };
+            let rows: Vec<usize> = if dr == 1 {
+                (0..h).collect()
+            } else {
+                (0..h).rev().collect()
+            };
             for r in rows {
                 for c in 0..w {
                     let pr = r as isize - dr;
@@ -128,7 +144,12 @@ fn textbook(pair: &CensusPair, grey: &[u8], pen: &Penalties, paths: Paths) -> Ve
                         (0..d).map(|k| c_at(r, c, k)).collect()
                     } else {
                         let pr = pr as usize;
-                        step(&l_all[pr * w + pc], r, c, pen.p2(grey[r * w + c], grey[pr * w + pc]) as i64)
+                        step(
+                            &l_all[pr * w + pc],
+                            r,
+                            c,
+                            pen.p2(grey[r * w + c], grey[pr * w + pc]) as i64,
+                        )
                     };
                     for k in 0..d {
                         sum[(r * w + c) * d + k] += l[k];
@@ -138,24 +159,36 @@ fn textbook(pair: &CensusPair, grey: &[u8], pen: &Penalties, paths: Paths) -> Ve
             }
         }
     }
-    sum.into_iter().map(|v| u16::try_from(v).expect("sum fits u16")).collect()
+    sum.into_iter()
+        .map(|v| u16::try_from(v).expect("sum fits u16"))
+        .collect()
 }
 
 fn noise_grey(h: usize, w: usize, seed: u64) -> Vec<u8> {
     let mut x = seed;
     (0..h * w)
         .map(|i| {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            x = x
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             // Smooth in places so that P2 varies, noisy in others.
             let v = ((x >> 33) % 256) as u8;
-            if (i / w) % 3 == 0 { v / 16 * 16 } else { v }
+            if (i / w) % 3 == 0 {
+                v / 16 * 16
+            } else {
+                v
+            }
         })
         .collect()
 }
 
 #[test]
 fn optimised_aggregation_equals_the_textbook_recursion() {
-    for (h, w, d, paths) in [(10, 20, 6, Paths::Eight), (9, 18, 9, Paths::Four), (12, 24, 5, Paths::Eight)] {
+    for (h, w, d, paths) in [
+        (10, 20, 6, Paths::Eight),
+        (9, 18, 9, Paths::Four),
+        (12, 24, 5, Paths::Eight),
+    ] {
         let top = noise_grey(h, w, 1 + h as u64);
         let bottom = noise_grey(h, w, 99 + h as u64);
         let pair = CensusPair::new(&top, &bottom, h, w, d);
@@ -186,7 +219,9 @@ fn a_constant_disparity_is_found_where_the_cost_peaks() {
     let r = h / 2;
     let mut costs = vec![0u8; w * levels];
     pair.row_costs(r, 0..w, &mut costs);
-    let total: Vec<u32> = (0..levels).map(|k| (0..w).map(|c| costs[c * levels + k] as u32).sum()).collect();
+    let total: Vec<u32> = (0..levels)
+        .map(|k| (0..w).map(|c| costs[c * levels + k] as u32).sum())
+        .collect();
     let best = (0..levels).min_by_key(|&k| total[k]).unwrap();
     assert!(best == 7 || best == 8, "row cost per level {total:?}");
     assert!(total[best] * 2 < total[2], "the peak stands out: {total:?}");
@@ -194,10 +229,20 @@ fn a_constant_disparity_is_found_where_the_cost_peaks() {
 
     let out = sgm::estimate(&top, &bottom, &SgmParams::default(), Isa::detect()).unwrap();
     let (lo, hi) = ((0.05 * h as f64) as usize, h - (0.05 * h as f64) as usize);
-    let inner: Vec<f32> = (lo..hi).flat_map(|r| (0..w).map(move |c| (r, c))).map(|(r, c)| out.disparity.get(r, c)).collect();
+    let inner: Vec<f32> = (lo..hi)
+        .flat_map(|r| (0..w).map(move |c| (r, c)))
+        .map(|(r, c)| out.disparity.get(r, c))
+        .collect();
     let med = median(inner.clone());
-    assert!((med as f64 - d_deg).abs() < 0.1 * step + 0.02, "median {med}° for {d_deg}°");
-    let close = inner.iter().filter(|&&v| (v as f64 - d_deg).abs() < 0.5 * step).count() as f64 / inner.len() as f64;
+    assert!(
+        (med as f64 - d_deg).abs() < 0.1 * step + 0.02,
+        "median {med}° for {d_deg}°"
+    );
+    let close = inner
+        .iter()
+        .filter(|&&v| (v as f64 - d_deg).abs() < 0.5 * step)
+        .count() as f64
+        / inner.len() as f64;
     assert!(close > 0.95, "{close} of the pixels within half a level");
 }
 
@@ -250,7 +295,11 @@ fn the_consistency_check_marks_an_occlusion() {
     let mut bottom = vec![0f32; h * w];
     for r in 0..h {
         for c in 0..w {
-            top[r * w + c] = if rows.contains(&r) && cols.contains(&c) { fg(r as isize, c) } else { bg(r as isize, c) };
+            top[r * w + c] = if rows.contains(&r) && cols.contains(&c) {
+                fg(r as isize, c)
+            } else {
+                bg(r as isize, c)
+            };
             // Bottom row rb sees top row rb + k of the surface in front.
             let rf = r + kf;
             bottom[r * w + c] = if rows.contains(&rf) && cols.contains(&c) {
@@ -260,11 +309,30 @@ fn the_consistency_check_marks_an_occlusion() {
             };
         }
     }
-    let rgb = |g: &[f32]| ColorImage { height: h, width: w, data: g.iter().flat_map(|&v| [v, v, v]).collect() };
-    let out = sgm::estimate(&rgb(&top), &rgb(&bottom), &SgmParams::default(), Isa::detect()).unwrap();
-    let occluded: Vec<(usize, usize)> = (32..40).flat_map(|r| (62..98).map(move |c| (r, c))).collect();
-    let marked = occluded.iter().filter(|&&(r, c)| out.confidence.get(r, c) == 0.0).count();
-    assert!(marked * 10 >= occluded.len() * 8, "{marked} of {} occluded pixels marked", occluded.len());
+    let rgb = |g: &[f32]| ColorImage {
+        height: h,
+        width: w,
+        data: g.iter().flat_map(|&v| [v, v, v]).collect(),
+    };
+    let out = sgm::estimate(
+        &rgb(&top),
+        &rgb(&bottom),
+        &SgmParams::default(),
+        Isa::detect(),
+    )
+    .unwrap();
+    let occluded: Vec<(usize, usize)> = (32..40)
+        .flat_map(|r| (62..98).map(move |c| (r, c)))
+        .collect();
+    let marked = occluded
+        .iter()
+        .filter(|&&(r, c)| out.confidence.get(r, c) == 0.0)
+        .count();
+    assert!(
+        marked * 10 >= occluded.len() * 8,
+        "{marked} of {} occluded pixels marked",
+        occluded.len()
+    );
     // Elsewhere (away from the square's edges and the poles) the matches are confident.
     let mut confident = 0;
     let mut total = 0;
@@ -277,10 +345,18 @@ fn the_consistency_check_marks_an_occlusion() {
             confident += usize::from(out.confidence.get(r, c) > 0.0);
         }
     }
-    assert!(confident * 10 >= total * 9, "{confident} of {total} background pixels confident");
+    assert!(
+        confident * 10 >= total * 9,
+        "{confident} of {total} background pixels confident"
+    );
     // The hole is filled from the background, not the square.
-    let filled: Vec<f32> = occluded.iter().map(|&(r, c)| out.disparity.get(r, c)).collect();
+    let filled: Vec<f32> = occluded
+        .iter()
+        .map(|&(r, c)| out.disparity.get(r, c))
+        .collect();
     let med = median(filled) as f64;
-    assert!((med - kb as f64 * step).abs() < step, "occluded band filled at {med}°");
+    assert!(
+        (med - kb as f64 * step).abs() < step,
+        "occluded band filled at {med}°"
+    );
 }
-

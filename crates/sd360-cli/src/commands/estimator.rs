@@ -27,9 +27,17 @@ pub fn build(run: &RunArgs) -> Result<(Estimator, Option<PathBuf>)> {
     }
     let model = model_source::load(run.model.as_deref())?;
     let (backend, note) = backend::open(&model, run.backend.choice(), run.threads)?;
-    let padding = if run.no_wrap { Padding::Edge } else { Padding::Wrap };
+    let padding = if run.no_wrap {
+        Padding::Edge
+    } else {
+        Padding::Wrap
+    };
     let estimator = Estimator::new(model.info.clone(), backend, padding);
-    eprintln!("sd360: {} ({})", model.info.summary(), model.source.display());
+    eprintln!(
+        "sd360: {} ({})",
+        model.info.summary(),
+        model.source.display()
+    );
     if let Some(note) = note {
         eprintln!("sd360: {note}");
     }
@@ -38,7 +46,11 @@ pub fn build(run: &RunArgs) -> Result<(Estimator, Option<PathBuf>)> {
 }
 
 fn sgm_flags_given(a: &SgmArgs) -> bool {
-    a.sgm_max_disparity.is_some() || a.sgm_rows.is_some() || a.sgm_p1.is_some() || a.sgm_p2.is_some() || a.sgm_paths.is_some()
+    a.sgm_max_disparity.is_some()
+        || a.sgm_rows.is_some()
+        || a.sgm_p1.is_some()
+        || a.sgm_p2.is_some()
+        || a.sgm_paths.is_some()
 }
 
 /// The library's defaults with the flags given on top (checked when the estimator is built).

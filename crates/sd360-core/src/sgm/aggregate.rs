@@ -35,10 +35,17 @@ pub struct Penalties {
 
 impl Penalties {
     pub fn new(p1: u16, p2: u16, edge_scale: f32) -> Self {
-        assert!(p2 <= 1000 && p1 < p2, "penalties must satisfy P1 < P2 <= 1000");
+        assert!(
+            p2 <= 1000 && p1 < p2,
+            "penalties must satisfy P1 < P2 <= 1000"
+        );
         let mut table = [0u16; 256];
         for (di, t) in table.iter_mut().enumerate() {
-            let scaled = if edge_scale > 0.0 { p2 as f32 * edge_scale / (edge_scale + di as f32) } else { p2 as f32 };
+            let scaled = if edge_scale > 0.0 {
+                p2 as f32 * edge_scale / (edge_scale + di as f32)
+            } else {
+                p2 as f32
+            };
             *t = (scaled.round() as u16).max(p1 + 1);
         }
         Self { p1, p2: table }
@@ -125,8 +132,16 @@ fn horizontal_row(pair: &CensusPair, r: usize, grey: &[u8], pen: &Penalties, acc
         let mut last = usize::MAX;
         for i in 0..warm + w {
             // Forward from column W − warm, backward from column warm − 1, both mod W.
-            let c = if forward { (w - warm + i) % w } else { (warm as isize - 1 - i as isize).rem_euclid(w as isize) as usize };
-            let p2 = if last == usize::MAX { pen.p2(0, 0) } else { pen.p2(grey[c], grey[last]) };
+            let c = if forward {
+                (w - warm + i) % w
+            } else {
+                (warm as isize - 1 - i as isize).rem_euclid(w as isize) as usize
+            };
+            let p2 = if last == usize::MAX {
+                pen.p2(0, 0)
+            } else {
+                pen.p2(grey[c], grey[last])
+            };
             let cost = &costs[c * d..(c + 1) * d];
             let row = &mut acc[c * d..(c + 1) * d];
             m = match (i >= warm, forward) {
@@ -223,17 +238,30 @@ fn vertical_chunk_isa(
         // SAFETY: `Isa::detect` chose these variants only where the CPU has their features.
         #[cfg(target_arch = "x86_64")]
         Isa::Avx512 => unsafe {
-            vertical_chunk_avx512(pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc)
+            vertical_chunk_avx512(
+                pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc,
+            )
         },
         #[cfg(target_arch = "x86_64")]
         Isa::Avx2 => unsafe {
-            vertical_chunk_avx2(pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc)
+            vertical_chunk_avx2(
+                pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc,
+            )
         },
-        _ => vertical_chunk(pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc),
+        _ => vertical_chunk(
+            pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc,
+        ),
     }
 }
 
-fn horizontal_row_isa(isa: Isa, pair: &CensusPair, r: usize, grey: &[u8], pen: &Penalties, acc: &mut [u16]) {
+fn horizontal_row_isa(
+    isa: Isa,
+    pair: &CensusPair,
+    r: usize,
+    grey: &[u8],
+    pen: &Penalties,
+    acc: &mut [u16],
+) {
     match isa {
         // SAFETY: as above.
         #[cfg(target_arch = "x86_64")]
@@ -245,7 +273,13 @@ fn horizontal_row_isa(isa: Isa, pair: &CensusPair, r: usize, grey: &[u8], pen: &
 }
 
 /// `S`, row-major `[h][w][levels]`: the sum over the paths of the aggregated costs.
-pub fn aggregate(pair: &CensusPair, grey_top: &[u8], pen: &Penalties, paths: Paths, isa: Isa) -> Vec<u16> {
+pub fn aggregate(
+    pair: &CensusPair,
+    grey_top: &[u8],
+    pen: &Penalties,
+    paths: Paths,
+    isa: Isa,
+) -> Vec<u16> {
     let (h, w, d) = (pair.height, pair.width, pair.levels);
     assert_eq!(grey_top.len(), h * w, "aggregate: grey image size");
     let mut acc = vec![0u16; h * w * d];
@@ -262,7 +296,15 @@ pub fn aggregate(pair: &CensusPair, grey_top: &[u8], pen: &Penalties, paths: Pat
     acc
 }
 
-fn vertical_pass(pair: &CensusPair, grey: &[u8], pen: &Penalties, n_paths: usize, down: bool, isa: Isa, acc: &mut [u16]) {
+fn vertical_pass(
+    pair: &CensusPair,
+    grey: &[u8],
+    pen: &Penalties,
+    n_paths: usize,
+    down: bool,
+    isa: Isa,
+    acc: &mut [u16],
+) {
     let (h, w, d) = (pair.height, pair.width, pair.levels);
     let block = n_paths * (d + 2);
     let fresh = || {
@@ -292,7 +334,9 @@ fn vertical_pass(pair: &CensusPair, grey: &[u8], pen: &Penalties, n_paths: usize
             .for_each(|(j, ((nx, nm), ac))| {
                 let c0 = j * chunk;
                 let cols = c0..c0 + nm.len() / n_paths;
-                vertical_chunk_isa(isa, pair, grey, pen, n_paths, r, from, cols, p, pm, nx, nm, ac);
+                vertical_chunk_isa(
+                    isa, pair, grey, pen, n_paths, r, from, cols, p, pm, nx, nm, ac,
+                );
             });
         std::mem::swap(&mut prev, &mut next);
         std::mem::swap(&mut prev_min, &mut next_min);

@@ -16,7 +16,9 @@ pub const COST_MAX: u8 = (WINDOW_W * WINDOW_H - 1) as u8;
 pub fn grey(img: &ColorImage) -> Vec<u8> {
     img.data
         .chunks_exact(3)
-        .map(|p| ((0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).clamp(0.0, 1.0) * 255.0).round() as u8)
+        .map(|p| {
+            ((0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).clamp(0.0, 1.0) * 255.0).round() as u8
+        })
         .collect()
 }
 
@@ -27,7 +29,9 @@ pub fn census(grey: &[u8], h: usize, w: usize) -> Vec<u64> {
     let (rx, ry) = ((WINDOW_W / 2) as isize, (WINDOW_H / 2) as isize);
     let mut out = vec![0u64; h * w];
     for r in 0..h {
-        let rows: Vec<usize> = (-ry..=ry).map(|dy| (r as isize + dy).clamp(0, h as isize - 1) as usize).collect();
+        let rows: Vec<usize> = (-ry..=ry)
+            .map(|dy| (r as isize + dy).clamp(0, h as isize - 1) as usize)
+            .collect();
         for c in 0..w {
             let centre = grey[r * w + c];
             let mut code = 0u64;
@@ -71,9 +75,18 @@ pub struct CensusPair {
 
 impl CensusPair {
     pub fn new(top_grey: &[u8], bottom_grey: &[u8], h: usize, w: usize, levels: usize) -> Self {
-        assert!(levels >= 1 && levels <= h, "disparity levels must be 1..=height");
-let (top, bottom) = rayon::join(|| census(top_grey, h, w), || census(bottom_grey, h, w));
-        Self { height: h, width: w, levels, top, bottom_cols: transpose(&bottom, h, w) }
+        assert!(
+            levels >= 1 && levels <= h,
+            "disparity levels must be 1..=height"
+        );
+        let (top, bottom) = rayon::join(|| census(top_grey, h, w), || census(bottom_grey, h, w));
+        Self {
+            height: h,
+            width: w,
+            levels,
+            top,
+            bottom_cols: transpose(&bottom, h, w),
+        }
     }
 
     /// The costs of top row `r`, `[w][levels]`: Hamming distance to bottom row `r − k`, and
@@ -102,12 +115,16 @@ mod tests {
     #[test]
     fn census_ignores_monotonic_changes_and_wraps() {
         let (h, w) = (9, 16);
-        let g: Vec<u8> = (0..h * w).map(|i| ((i * 37 + i / 5 * 11) % 200) as u8).collect();
+        let g: Vec<u8> = (0..h * w)
+            .map(|i| ((i * 37 + i / 5 * 11) % 200) as u8)
+            .collect();
         let brighter: Vec<u8> = g.iter().map(|&v| (v as u32 * 5 / 4 + 5) as u8).collect();
         assert_eq!(census(&g, h, w), census(&brighter, h, w));
         // Rolling the image by a few columns rolls its codes, across the seam too.
         let s = 5;
-        let rolled: Vec<u8> = (0..h * w).map(|i| g[(i / w) * w + (i % w + w - s) % w]).collect();
+        let rolled: Vec<u8> = (0..h * w)
+            .map(|i| g[(i / w) * w + (i % w + w - s) % w])
+            .collect();
         let (a, b) = (census(&g, h, w), census(&rolled, h, w));
         for r in 0..h {
             for c in 0..w {

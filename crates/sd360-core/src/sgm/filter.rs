@@ -4,7 +4,14 @@
 /// Marks as invalid the 4-connected regions (longitude wrapping) of valid pixels whose
 /// neighbouring values differ by at most `max_diff` that have fewer than `min_size` pixels:
 /// isolated blobs are what wrong matches look like.
-pub fn remove_speckles(disp: &[f32], valid: &mut [bool], h: usize, w: usize, max_diff: f32, min_size: usize) {
+pub fn remove_speckles(
+    disp: &[f32],
+    valid: &mut [bool],
+    h: usize,
+    w: usize,
+    max_diff: f32,
+    min_size: usize,
+) {
     let mut label = vec![u32::MAX; h * w];
     let mut stack = Vec::new();
     let mut members = Vec::new();
@@ -29,7 +36,11 @@ pub fn remove_speckles(disp: &[f32], valid: &mut [bool], h: usize, w: usize, max
                 neighbours[3] = i + w;
             }
             for j in neighbours {
-                if j != usize::MAX && valid[j] && label[j] == u32::MAX && (disp[j] - disp[i]).abs() <= max_diff {
+                if j != usize::MAX
+                    && valid[j]
+                    && label[j] == u32::MAX
+                    && (disp[j] - disp[i]).abs() <= max_diff
+                {
                     label[j] = next;
                     stack.push(j);
                 }
@@ -61,7 +72,16 @@ pub enum Status {
 /// the median (Hirschmüller 2008's interpolation). A pixel that sees no valid one keeps its value.
 pub fn fill_directional(disp: &mut [f32], status: &[Status], h: usize, w: usize, reach: usize) {
     let source = disp.to_vec();
-    const DIRS: [(isize, isize); 8] = [(0, 1), (0, -1), (1, 0), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1)];
+    const DIRS: [(isize, isize); 8] = [
+        (0, 1),
+        (0, -1),
+        (1, 0),
+        (-1, 0),
+        (1, 1),
+        (1, -1),
+        (-1, 1),
+        (-1, -1),
+    ];
     let mut found = Vec::with_capacity(8);
     for r in 0..h {
         for c in 0..w {
@@ -138,7 +158,10 @@ mod tests {
         assert_eq!(valid.iter().filter(|v| !**v).count(), 1);
         // An occlusion hole across the edge takes the far side's value, the speckle its
         // surroundings'.
-        let mut status: Vec<Status> = valid.iter().map(|&v| if v { Status::Valid } else { Status::Mismatched }).collect();
+        let mut status: Vec<Status> = valid
+            .iter()
+            .map(|&v| if v { Status::Valid } else { Status::Mismatched })
+            .collect();
         status[3 * w + 1] = Status::Occluded;
         status[4 * w + 1] = Status::Occluded;
         fill_directional(&mut d, &status, h, w, h);

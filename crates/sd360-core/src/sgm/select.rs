@@ -62,13 +62,21 @@ pub fn select(acc: &[u16], h: usize, w: usize, levels: usize) -> Selection {
                         // match, where a parabola pulls the result toward whole levels.
                         let (a, b, c) = (s[k1 - 1] as f32, s1 as f32, s[k1 + 1] as f32);
                         let rise = a.max(c) - b;
-                        if rise > 0.0 { ((a - c) / (2.0 * rise)).clamp(-0.5, 0.5) } else { 0.0 }
+                        if rise > 0.0 {
+                            ((a - c) / (2.0 * rise)).clamp(-0.5, 0.5)
+                        } else {
+                            0.0
+                        }
                     } else {
                         0.0
                     };
                     top[r * n + i] = k1 as f32 + offset;
                     top_level[r * n + i] = k1 as u16;
-                    margin[r * n + i] = if s2 > 0 { (s2 - s1) as f32 / s2 as f32 } else { 0.0 };
+                    margin[r * n + i] = if s2 > 0 {
+                        (s2 - s1) as f32 / s2 as f32
+                    } else {
+                        0.0
+                    };
                 }
             }
             (c0, n, top, top_level, margin, bottom_best)
@@ -146,7 +154,10 @@ mod tests {
         assert_eq!(s.top_level, vec![0, 1, 1]);
         // V through (0, 40), (1, 10), (2, 20), slopes ±30: vertex at 1 + 20/60.
         assert!((s.top[2] - (1.0 + 1.0 / 3.0)).abs() < 1e-6, "{:?}", s.top);
-        assert_eq!(s.margin[2], 0.0, "no level is two away from level 1 within reach 3");
+        assert_eq!(
+            s.margin[2], 0.0,
+            "no level is two away from level 1 within reach 3"
+        );
         // Bottom row 0 is reached by (0,0)=5, (1,1)=3, (2,2)=20 → level 1.
         assert_eq!(s.bottom_level[0], 1);
         // Bottom row 1: (1,0)=9, (2,1)=10 → level 0.

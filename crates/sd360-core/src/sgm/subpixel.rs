@@ -12,7 +12,15 @@ const RY: isize = 2;
 const RX: isize = 2;
 
 /// `1 − ZNCC` of the top window at `(r, c)` against the bottom window `k` rows up.
-fn dissimilarity(top: &[f32], bottom: &[f32], h: usize, w: usize, r: usize, c: usize, k: isize) -> Option<f32> {
+fn dissimilarity(
+    top: &[f32],
+    bottom: &[f32],
+    h: usize,
+    w: usize,
+    r: usize,
+    c: usize,
+    k: isize,
+) -> Option<f32> {
     let n = ((2 * RY + 1) * (2 * RX + 1)) as f32;
     let (mut st, mut sb, mut stt, mut sbb, mut stb) = (0f32, 0f32, 0f32, 0f32, 0f32);
     for dy in -RY..=RY {
