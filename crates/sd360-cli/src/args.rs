@@ -108,7 +108,8 @@ pub struct EvalArgs {
 #[derive(Debug, Args)]
 pub struct RunArgs {
     /// How depth is estimated: the network (a trained model), or semi-global matching along the
-    /// columns (no weights, no training domain; slower, and weaker on plain surfaces).
+    /// columns (no weights, no training domain, about 20x faster on the CPU; weaker on plain
+    /// surfaces, noisy images and misaligned rigs).
     #[arg(long, value_enum, default_value_t = MethodArg::Network)]
     pub method: MethodArg,
     #[command(flatten)]

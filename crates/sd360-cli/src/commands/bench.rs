@@ -91,13 +91,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let heap_peak_network = crate::heap::take_peak() as f64 / MIB;
     let describe = backend.describe();
     let mut estimator = Estimator::new(info.clone(), backend, Padding::Wrap);
-    let mut estimate = Vec::with_capacity(a.runs);
-    for i in 0..a.runs {
-        let t = Instant::now();
-        std::hint::black_box(estimator.estimate(&top, &bottom, None)?);
-        estimate.push(t.elapsed().as_secs_f64());
-        eprintln!("estimate {}/{}: {:.2} s", i + 1, a.runs, estimate[i]);
-    }
+    let estimate = time_estimates(a.runs, &mut estimator, &top, &bottom)?;
     let peak = vm_hwm_mib();
     drop(estimator); // so that the profile's heap holds one plan, as the timed runs did
     let (mean, std) = mean_std(&disparity);
@@ -131,6 +125,18 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
 
 const MIB: f64 = 1024.0 * 1024.0;
 
+/// Seconds of each of `runs` whole estimates of the pair (progress on stderr).
+fn time_estimates(runs: usize, estimator: &mut Estimator, top: &ColorImage, bottom: &ColorImage) -> Result<Vec<f64>> {
+    let mut seconds = Vec::with_capacity(runs);
+    for i in 0..runs {
+        let t = Instant::now();
+        std::hint::black_box(estimator.estimate(top, bottom, None)?);
+        seconds.push(t.elapsed().as_secs_f64());
+        eprintln!("estimate {}/{}: {:.2} s", i + 1, runs, seconds[i]);
+    }
+    Ok(seconds)
+}
+
 /// Semi-global matching at the model's size: the matcher alone (`network` in the report, so
 /// that the table lines it up with the backends) and the whole estimate with depth.
 fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Result<()> {
@@ -158,13 +164,7 @@ fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Resul
     }
     let peak_matcher = vm_hwm_mib();
     let heap_peak = crate::heap::take_peak() as f64 / MIB;
-    let mut estimate = Vec::with_capacity(a.runs);
-    for i in 0..a.runs {
-        let t = Instant::now();
-        std::hint::black_box(estimator.estimate(&top, &bottom, None)?);
-        estimate.push(t.elapsed().as_secs_f64());
-        eprintln!("estimate {}/{}: {:.2} s", i + 1, a.runs, estimate[i]);
-    }
+    let estimate = time_estimates(a.runs, &mut estimator, &top, &bottom)?;
     let (mean, std) = mean_std(&disparity);
     let report = json!({
         "backend": "sgm",

@@ -155,47 +155,51 @@ fn horizontal_row(pair: &CensusPair, r: usize, grey: &[u8], pen: &Penalties, acc
     }
 }
 
-/// The vertical (and diagonal) paths of a run of columns of row `r`, from row `from` (`None` at
+/// What the vertical (and diagonal) paths of row `r` read: the state after row `from` (`None` at
 /// the pole where they start). State per column: `n_paths` blocks of `levels + 2`, in the order
 /// straight, from column `c − 1`, from column `c + 1`.
-#[allow(clippy::too_many_arguments)]
-#[inline(always)]
-fn vertical_chunk(
-    pair: &CensusPair,
-    grey: &[u8],
-    pen: &Penalties,
+struct RowStep<'a> {
+    pair: &'a CensusPair,
+    grey: &'a [u8],
+    pen: &'a Penalties,
     n_paths: usize,
     r: usize,
     from: Option<usize>,
+    prev: &'a [u16],
+    prev_min: &'a [u16],
+}
+
+/// Row `r`'s new state for the columns `cols`, their costs added into `acc`.
+#[inline(always)]
+fn vertical_chunk(
+    s: &RowStep,
     cols: std::ops::Range<usize>,
-    prev: &[u16],
-    prev_min: &[u16],
     next: &mut [u16],
     next_min: &mut [u16],
     acc: &mut [u16],
 ) {
-    let (w, d) = (pair.width, pair.levels);
+    let (w, d, n_paths) = (s.pair.width, s.pair.levels, s.n_paths);
     let stride = d + 2;
     let block = n_paths * stride;
     let mut costs = vec![0u8; cols.len() * d];
-    pair.row_costs(r, cols.clone(), &mut costs);
+    s.pair.row_costs(s.r, cols.clone(), &mut costs);
     let start = start_state(d);
     for (ci, c) in cols.enumerate() {
         let cost = &costs[ci * d..(ci + 1) * d];
-        let g = grey[r * w + c];
+        let g = s.grey[s.r * w + c];
         let sources = [c, (c + w - 1) % w, (c + 1) % w];
         let acc = &mut acc[ci * d..(ci + 1) * d];
         for (p, &sc) in sources.iter().enumerate().take(n_paths) {
-            let (state, m, p2) = match from {
-                None => (&start[..], 0, pen.p2(0, 0)),
+            let (state, m, p2) = match s.from {
+                None => (&start[..], 0, s.pen.p2(0, 0)),
                 Some(pr) => (
-                    &prev[sc * block + p * stride..][..stride],
-                    prev_min[sc * n_paths + p],
-                    pen.p2(g, grey[pr * w + sc]),
+                    &s.prev[sc * block + p * stride..][..stride],
+                    s.prev_min[sc * n_paths + p],
+                    s.pen.p2(g, s.grey[pr * w + sc]),
                 ),
             };
             let out = &mut next[ci * block + p * stride..][..stride];
-            next_min[ci * n_paths + p] = step::<ADD>(state, m, cost, pen.p1, p2, out, acc);
+            next_min[ci * n_paths + p] = step::<ADD>(state, m, cost, s.pen.p1, p2, out, acc);
         }
     }
 }
@@ -213,44 +217,24 @@ macro_rules! isa_variants {
 
 isa_variants!(horizontal_row, horizontal_row_avx2, horizontal_row_avx512,
     (pair: &CensusPair, r: usize, grey: &[u8], pen: &Penalties, acc: &mut [u16]));
+isa_variants!(vertical_chunk, vertical_chunk_avx2, vertical_chunk_avx512,
+    (s: &RowStep, cols: std::ops::Range<usize>, next: &mut [u16], next_min: &mut [u16], acc: &mut [u16]));
 
-#[allow(clippy::too_many_arguments)]
 fn vertical_chunk_isa(
     isa: Isa,
-    pair: &CensusPair,
-    grey: &[u8],
-    pen: &Penalties,
-    n_paths: usize,
-    r: usize,
-    from: Option<usize>,
+    s: &RowStep,
     cols: std::ops::Range<usize>,
-    prev: &[u16],
-    prev_min: &[u16],
     next: &mut [u16],
     next_min: &mut [u16],
     acc: &mut [u16],
 ) {
-    isa_variants!(vertical_chunk, vertical_chunk_avx2, vertical_chunk_avx512,
-        (pair: &CensusPair, grey: &[u8], pen: &Penalties, n_paths: usize, r: usize, from: Option<usize>,
-         cols: std::ops::Range<usize>, prev: &[u16], prev_min: &[u16], next: &mut [u16], next_min: &mut [u16],
-         acc: &mut [u16]));
     match isa {
         // SAFETY: `Isa::detect` chose these variants only where the CPU has their features.
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx512 => unsafe {
-            vertical_chunk_avx512(
-                pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc,
-            )
-        },
+        Isa::Avx512 => unsafe { vertical_chunk_avx512(s, cols, next, next_min, acc) },
         #[cfg(target_arch = "x86_64")]
-        Isa::Avx2 => unsafe {
-            vertical_chunk_avx2(
-                pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc,
-            )
-        },
-        _ => vertical_chunk(
-            pair, grey, pen, n_paths, r, from, cols, prev, prev_min, next, next_min, acc,
-        ),
+        Isa::Avx2 => unsafe { vertical_chunk_avx2(s, cols, next, next_min, acc) },
+        _ => vertical_chunk(s, cols, next, next_min, acc),
     }
 }
 
@@ -326,17 +310,14 @@ fn vertical_pass(
             (_, false) => Some(r + 1),
         };
         let row = &mut acc[r * w * d..(r + 1) * w * d];
-        let (p, pm) = (&prev[..], &prev_min[..]);
+        let s = RowStep { pair, grey, pen, n_paths, r, from, prev: &prev, prev_min: &prev_min };
         next.par_chunks_mut(chunk * block)
             .zip(next_min.par_chunks_mut(chunk * n_paths))
             .zip(row.par_chunks_mut(chunk * d))
             .enumerate()
             .for_each(|(j, ((nx, nm), ac))| {
                 let c0 = j * chunk;
-                let cols = c0..c0 + nm.len() / n_paths;
-                vertical_chunk_isa(
-                    isa, pair, grey, pen, n_paths, r, from, cols, p, pm, nx, nm, ac,
-                );
+                vertical_chunk_isa(isa, &s, c0..c0 + nm.len() / n_paths, nx, nm, ac);
             });
         std::mem::swap(&mut prev, &mut next);
         std::mem::swap(&mut prev_min, &mut next_min);
