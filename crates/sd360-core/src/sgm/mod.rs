@@ -204,7 +204,8 @@ pub fn match_levels(
         .enumerate()
     {
         if let Some(o) = o {
-            sel.top[i] = sel.top_level[i] as f32 + o;
+            // The mean of the two fits: see `subpixel`.
+            sel.top[i] = 0.5 * (sel.top[i] + sel.top_level[i] as f32 + o);
         }
     }
     let mut status = sel.status(params.consistency_levels);

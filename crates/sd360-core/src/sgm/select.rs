@@ -1,5 +1,5 @@
 //! From the aggregated costs to a disparity per pixel: the best level of each top pixel with a
-//! sub-level (equiangular) fit, the margin to the next-best level, and the best level of each bottom pixel
+//! sub-level (equiangular) fit on the costs, the margin to the next-best level, and the best level of each bottom pixel
 //! (the bottom view matched against the top one, read from the same sums along the diagonal
 //! `S(r_b + k, c, k)`) for the consistency check.
 
