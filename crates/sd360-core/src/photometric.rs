@@ -10,13 +10,6 @@ use crate::eval::metrics::crop_rows;
 use crate::io::color::ColorImage;
 use crate::map::ScalarMap;
 
-fn grey(img: &ColorImage) -> Vec<f32> {
-    img.data
-        .chunks_exact(3)
-        .map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2])
-        .collect()
-}
-
 /// Mean grey L1 error of the warped bottom image, over the cropped rows, for the disparity
 /// `disparity(r, c)` in degrees.
 fn warp_error(
@@ -67,7 +60,7 @@ pub fn check(top: &ColorImage, bottom: &ColorImage, disparity: &ScalarMap) -> Re
             "photometric check: fewer than 8 rows".into(),
         ));
     }
-    let (t, b) = (grey(top), grey(bottom));
+    let (t, b) = (top.luma(), bottom.luma());
     let zero = warp_error(&t, &b, h, w, |_, _| 0.0);
     if zero <= 0.0 {
         return Err(Error::Invalid(

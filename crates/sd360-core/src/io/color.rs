@@ -19,6 +19,11 @@ impl ColorImage {
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
 
+    /// Rec. 601 luma per pixel, row-major, in [0, 1] for inputs in [0, 1].
+    pub fn luma(&self) -> Vec<f32> {
+        self.data.chunks_exact(3).map(|p| 0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).collect()
+    }
+
     /// 8-bit RGB, rounded.
     pub fn to_rgb8(&self) -> Vec<u8> {
         self.data.iter().map(|&v| unit_to_u8(v)).collect()

@@ -4,7 +4,7 @@
 //! order of grey values: the two cameras' exposure, white balance and tone curves (monotonic
 //! changes) leave it unchanged, which is why it carries the cost rather than colour differences.
 
-use crate::io::color::ColorImage;
+use crate::io::color::{unit_to_u8, ColorImage};
 
 /// Window width (columns) and height (rows); 9 x 7 less the centre is 62 bits.
 pub const WINDOW_W: usize = 9;
@@ -14,12 +14,7 @@ pub const COST_MAX: u8 = (WINDOW_W * WINDOW_H - 1) as u8;
 
 /// Rec. 601 luma in 0..=255 (rounded), row-major.
 pub fn grey(img: &ColorImage) -> Vec<u8> {
-    img.data
-        .chunks_exact(3)
-        .map(|p| {
-            ((0.299 * p[0] + 0.587 * p[1] + 0.114 * p[2]).clamp(0.0, 1.0) * 255.0).round() as u8
-        })
-        .collect()
+    img.luma().into_iter().map(unit_to_u8).collect()
 }
 
 /// Census codes, row-major `[h][w]`: bit set where the neighbour is darker than the centre.

@@ -160,15 +160,12 @@ pub fn estimate(
     }
     let hw = h.min(params.max_rows);
     let ww = 2 * hw;
-    let (t, b) = if hw != h {
-        (
-            preprocess::resize_color(top, hw, ww),
-            preprocess::resize_color(bottom, hw, ww),
-        )
+    let (disp, conf) = if hw != h {
+        let (t, b) = (preprocess::resize_color(top, hw, ww), preprocess::resize_color(bottom, hw, ww));
+        match_levels(&t, &b, params, isa)
     } else {
-        (top.clone(), bottom.clone())
+        match_levels(top, bottom, params, isa)
     };
-    let (disp, conf) = match_levels(&t, &b, params, isa);
     let step = 180.0 / hw as f32;
     let floor = params.min_disparity_levels;
     let mut degrees: Vec<f32> = disp.iter().map(|&k| if k < floor { 0.0 } else { k * step }).collect();
@@ -217,7 +214,7 @@ pub fn match_levels(
             *s = filter::Status::Mismatched;
         }
     }
-    let mut disp = sel.top.clone();
+    let mut disp = sel.top;
     filter::fill_directional(&mut disp, &status, h, w, h / 2);
     let disp = filter::median3(&disp, h, w);
     let conf = (0..h * w)

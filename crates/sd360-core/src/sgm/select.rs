@@ -105,9 +105,9 @@ pub fn select(acc: &[u16], h: usize, w: usize, levels: usize) -> Selection {
 }
 
 impl Selection {
-    /// Top pixels whose best level the bottom view agrees with, within `tolerance` levels: the
-    /// bottom pixel they match must itself match back to them. Occluded pixels (seen from the
-    /// top only) and mismatches fail.
+    /// The consistency check of each top pixel: valid where the bottom pixel it matches matches
+    /// back to it within `tolerance` levels; occluded where that bottom pixel matches a nearer
+    /// surface (a larger level: the point is hidden from the bottom camera); mismatched otherwise.
     pub fn status(&self, tolerance: u16) -> Vec<super::filter::Status> {
         use super::filter::Status;
         let w = self.width;
@@ -125,18 +125,6 @@ impl Selection {
                 } else {
                     Status::Mismatched
                 }
-            })
-            .collect()
-    }
-
-    pub fn consistent(&self, tolerance: u16) -> Vec<bool> {
-        let w = self.width;
-        (0..self.height * w)
-            .map(|i| {
-                let (r, c) = (i / w, i % w);
-                let k = self.top_level[i] as usize;
-                let back = self.bottom_level[(r - k) * w + c];
-                back != u16::MAX && back.abs_diff(k as u16) <= tolerance
             })
             .collect()
     }
@@ -162,7 +150,9 @@ mod tests {
         assert_eq!(s.bottom_level[0], 1);
         // Bottom row 1: (1,0)=9, (2,1)=10 → level 0.
         assert_eq!(s.bottom_level[1], 0);
-        assert_eq!(s.consistent(0), vec![false, true, false]);
-        assert_eq!(s.consistent(1), vec![true, true, true]);
+        use crate::sgm::filter::Status::{Mismatched, Occluded, Valid};
+        // Row 0's bottom match prefers level 1 (nearer): occluded; row 2's prefers 0: mismatched.
+        assert_eq!(s.status(0), vec![Occluded, Valid, Mismatched]);
+        assert_eq!(s.status(1), vec![Valid, Valid, Valid]);
     }
 }
