@@ -28,6 +28,16 @@ sd360 infer top.jpg bottom.jpg --method sgm -o depth.exr --confidence confidence
 Without --model the default model built into the binary runs. Inputs of any 2:1 size are resized\n\
 to the model's size and the result back; disparity in degrees does not depend on resolution.")]
     Infer(InferArgs),
+    /// Estimate a rig (how the bottom camera is turned against the top one) from its own pairs.
+    #[command(after_help = "Examples:\n  sd360 align top.jpg bottom.jpg -o rig.json\n  \
+sd360 align a_top.jpg a_bottom.jpg b_top.jpg b_bottom.jpg -o rig.json --baseline 0.191\n  \
+sd360 align --top-dir up/ --bottom-dir down/ -o rig.json\n  \
+sd360 infer top.jpg bottom.jpg --rig rig.json -o depth.exr\n\n\
+Pairs of one rig taken in textured places (floor and ceiling in view) give the best estimate;\n\
+more pairs make it better. The rotation is found with the baseline on the top camera's vertical\n\
+axis: the top camera is taken as level on the bar, the bottom one is brought onto it. The turn\n\
+about the vertical may be anything; tilts up to about 2° are searched.")]
+    Align(AlignArgs),
     /// Render a synthetic top-bottom 360° stereo dataset (rooms) with exact ground truth.
     Synth(crate::synth::SynthArgs),
     /// Convert a disparity map (degrees) into depth (metres) by the paper's Eq. 1.
@@ -102,6 +112,10 @@ pub struct EvalArgs {
     /// least this confidence, and the fraction kept.
     #[arg(long, default_value_t = 0.5)]
     pub min_confidence: f32,
+    /// A rig file (`sd360 align`): each pair is turned onto the rig's axis before depth is
+    /// estimated, and the estimate back into the top camera's frame of the ground truth.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
 }
 
 /// How a model is loaded and run; shared by `infer` and `eval` so both run a model the same way.
@@ -208,12 +222,28 @@ pub struct InferArgs {
 
     #[command(flatten)]
     pub run: RunArgs,
+    /// A rig file (`sd360 align`): both images are turned onto the rig's common axis before
+    /// depth is estimated; its baseline is used unless --baseline is given.
+    #[arg(long)]
+    pub rig: Option<PathBuf>,
+    /// With --rig, the frame of the outputs: the top camera's own pixels (the input's), or the
+    /// rig's (the aligned view: the vertical axis along the baseline).
+    #[arg(long, value_enum, default_value_t = FrameArg::Top, requires = "rig")]
+    pub frame: FrameArg,
     /// Points farther than this are left out of point clouds, metres.
     #[arg(long, default_value_t = 50.0)]
     pub max_range: f32,
     /// Fraction of rows left out of point clouds at each pole.
     #[arg(long, default_value_t = 0.05)]
     pub pole_crop: f32,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FrameArg {
+    /// The top camera's own frame: outputs line up with the top input image.
+    Top,
+    /// The rig frame: outputs line up with the top image turned onto the rig axis.
+    Rig,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -241,6 +271,31 @@ impl MapFormat {
             MapFormat::Npy => "npy",
         }
     }
+}
+
+#[derive(Debug, Args)]
+pub struct AlignArgs {
+    /// Pairs as TOP BOTTOM [TOP BOTTOM ...] (PNG or JPEG, 2:1, one size per pair).
+    #[arg(required_unless_present = "top_dir", num_args = 2..)]
+    pub pairs: Vec<PathBuf>,
+    /// Every pair of two directories (matched by file name).
+    #[arg(long, requires = "bottom_dir", conflicts_with = "pairs")]
+    pub top_dir: Option<PathBuf>,
+    #[arg(long)]
+    pub bottom_dir: Option<PathBuf>,
+    /// The rig file to write (JSON).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// Distance between the camera centres, metres, recorded in the rig file (images alone cannot
+    /// tell it; `sd360 infer --rig` then uses it).
+    #[arg(long)]
+    pub baseline: Option<f64>,
+    /// Larger images are matched at this height.
+    #[arg(long, default_value_t = 1024)]
+    pub max_rows: usize,
+    /// CPU threads (0 = one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
 }
 
 #[derive(Debug, Args)]

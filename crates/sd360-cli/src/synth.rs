@@ -6,7 +6,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sd360_synth::mesh::MeshLibrary;
 use sd360_synth::texture_library::DEFAULT_TEXTURE_SIZE;
 use sd360_synth::{
-    render_dataset, write_preview, PairStatus, Photographic, Split, SynthConfig, TextureLibrary,
+    render_dataset, write_preview, Misalign, PairStatus, Photographic, Split, SynthConfig, TextureLibrary,
 };
 use std::path::PathBuf;
 use std::time::Instant;
@@ -89,6 +89,18 @@ pub struct SynthArgs {
     /// Longest side textures are kept at, pixels (larger images are shrunk when loaded).
     #[arg(long, default_value_t = DEFAULT_TEXTURE_SIZE, requires = "textures")]
     pub texture_size: u32,
+    /// A known rig error for every pair: the bottom camera tilted by this many degrees (about the
+    /// horizontal axis at --misalign-axis), replacing the photographic style's random rig errors;
+    /// recorded in meta.json as the rig's bottom_to_top rotation. 0 with --misalign-yaw 0 renders
+    /// a perfectly built rig.
+    #[arg(long, value_name = "DEG")]
+    pub misalign_tilt: Option<f64>,
+    /// With --misalign-tilt: the bottom camera's turn about the vertical, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = 0.0, requires = "misalign_tilt")]
+    pub misalign_yaw: f64,
+    /// With --misalign-tilt: longitude of the tilt's axis in the top camera's frame, degrees.
+    #[arg(long, value_name = "DEG", default_value_t = 30.0, requires = "misalign_tilt")]
+    pub misalign_axis: f64,
     /// Also write a contact sheet (PNG) of the first pairs: top | bottom | depth.
     #[arg(long)]
     pub preview: Option<PathBuf>,
@@ -143,6 +155,11 @@ impl SynthArgs {
             max_yaw_deg: self.max_yaw,
             camera_effects: !self.no_camera_effects,
             photo,
+            misalign: self.misalign_tilt.map(|tilt_deg| Misalign {
+                tilt_deg,
+                yaw_deg: self.misalign_yaw,
+                axis_lon_deg: self.misalign_axis,
+            }),
         })
     }
 }

@@ -6,6 +6,8 @@
 //!   previews and PLY point clouds, every file written atomically.
 //! - [`sgm`]: semi-global matching, the training-free estimator beside the network.
 //! - [`photometric`]: the photometric check for pairs without ground truth (SPEC section 5).
+//! - [`rig`]: real rigs: the `rig.json` description, re-projection onto the common axis, and
+//!   estimation of a rig from its own pairs (`sd360 align`).
 //! - [`eval`]: a model's paper metrics on a dataset split, as the Python trainer validates.
 
 pub mod backend;
@@ -20,6 +22,7 @@ pub mod pipeline;
 pub mod pointcloud;
 pub mod preprocess;
 pub mod resample;
+pub mod rig;
 pub mod sgm;
 
 pub use error::{Error, Result};

@@ -85,6 +85,29 @@ pub struct SynthConfig {
     /// The photographic style (photographs on surfaces, gloss, clutter, consumer cameras, rig
     /// errors); `None` renders the procedural rooms exactly as renderer version 1 did.
     pub photo: Option<Photographic>,
+    /// One known rig error for every pair (instead of the photographic style's random ones); a
+    /// zero error renders a perfectly built rig.
+    pub misalign: Option<Misalign>,
+}
+
+/// A rig error: the bottom camera tilted by `tilt_deg` about the horizontal axis at longitude
+/// `axis_lon_deg`, after a turn of `yaw_deg` about the vertical.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Misalign {
+    pub tilt_deg: f64,
+    pub yaw_deg: f64,
+    pub axis_lon_deg: f64,
+}
+
+impl Misalign {
+    /// Bottom-camera rays into the top camera's frame (`rig.json`'s `bottom_to_top`).
+    pub fn bottom_to_top(&self) -> glam::DMat3 {
+        crate::rig::Rig::misalignment(
+            self.tilt_deg.to_radians(),
+            self.axis_lon_deg.to_radians(),
+            self.yaw_deg.to_radians(),
+        )
+    }
 }
 
 impl Default for SynthConfig {
@@ -98,6 +121,7 @@ impl Default for SynthConfig {
             max_yaw_deg: 180.0,
             camera_effects: true,
             photo: None,
+            misalign: None,
         }
     }
 }
@@ -130,6 +154,16 @@ impl SynthConfig {
         }
         if !(self.max_yaw_deg.is_finite() && (0.0..=180.0).contains(&self.max_yaw_deg)) {
             return bad(format!("max yaw {}° must be in 0..=180", self.max_yaw_deg));
+        }
+        if let Some(m) = &self.misalign {
+            let ok = |v: f64, max: f64| v.is_finite() && v.abs() <= max;
+            if !(ok(m.tilt_deg, 10.0) && ok(m.yaw_deg, 180.0) && ok(m.axis_lon_deg, 360.0)) {
+                return bad(format!(
+                    "misalignment tilt {}°, yaw {}°, axis {}° must be finite, the tilt at most 10°, \
+                     the yaw at most 180°",
+                    m.tilt_deg, m.yaw_deg, m.axis_lon_deg
+                ));
+            }
         }
         Ok(())
     }

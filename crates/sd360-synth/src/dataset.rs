@@ -123,6 +123,14 @@ fn settings(cfg: &SynthConfig) -> Vec<(&'static str, Value)> {
         ("max_yaw_deg", json!(cfg.max_yaw_deg)),
         ("camera_effects", json!(cfg.camera_effects)),
     ];
+    if let Some(m) = &cfg.misalign {
+        let rows = m.bottom_to_top().transpose().to_cols_array_2d();
+        v.push((
+            "misalign",
+            json!({"tilt_deg": m.tilt_deg, "yaw_deg": m.yaw_deg, "axis_lon_deg": m.axis_lon_deg,
+                   "bottom_to_top": rows}),
+        ));
+    }
     // Only photographic splits carry these, so procedural splits rendered before the style
     // existed still resume.
     if let Some(p) = &cfg.photo {

@@ -44,7 +44,7 @@ pub mod texture_library;
 pub mod textures;
 pub mod world;
 
-pub use config::{Split, SynthConfig, PHOTOGRAPHIC_VERSION, RENDERER_VERSION};
+pub use config::{Misalign, Split, SynthConfig, PHOTOGRAPHIC_VERSION, RENDERER_VERSION};
 pub use dataset::{render_dataset, DatasetSummary, PairPaths, PairStatus};
 pub use error::{Result, SynthError};
 pub use photo::Photographic;

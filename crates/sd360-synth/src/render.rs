@@ -50,9 +50,23 @@ pub struct RenderedPair {
 pub fn scene_of(cfg: &SynthConfig, index: u64) -> (Scene, Rig) {
     let seed = pair_seed(cfg.seed, cfg.split.salt(), index);
     let yaw = cfg.max_yaw_deg.to_radians();
-    let Some(photo) = &cfg.photo else {
-        return generate(seed, cfg.baseline, yaw);
+    let (scene, mut rig) = match &cfg.photo {
+        None => generate(seed, cfg.baseline, yaw),
+        Some(photo) => photographic_scene(cfg, photo, seed, yaw),
     };
+    if let Some(m) = &cfg.misalign {
+        let zero = m.tilt_deg == 0.0 && m.yaw_deg == 0.0;
+        rig.bottom_rotation = (!zero).then(|| m.bottom_to_top());
+    }
+    (scene, rig)
+}
+
+fn photographic_scene(
+    cfg: &SynthConfig,
+    photo: &crate::Photographic,
+    seed: u64,
+    yaw: f64,
+) -> (Scene, Rig) {
     // Photographs are taken in halls, corridors, offices and courtyards too.
     let weights = PHOTOGRAPHIC_PLANS.map(|(_, w)| w);
     let plan = PHOTOGRAPHIC_PLANS[weighted(&mut stream(seed, 13), &weights)].0;

@@ -45,7 +45,7 @@ pub fn pointcloud(a: &PointcloudArgs) -> Result<()> {
         )
     })?;
     let format = if a.ascii { ply::PlyFormat::Ascii } else { ply::PlyFormat::default() };
-    ply::write_ply(&a.output, &cloud, format)?;
+    ply::write_ply(&a.output, &cloud, format, ply::TOP_FRAME)?;
     eprintln!("sd360: wrote {} points to {}", cloud.len(), a.output.display());
     Ok(())
 }

@@ -6,6 +6,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use sd360_core::eval::report::{DatasetSummary, Evaluation, ModelSummary, Provenance, Report, Settings};
 use sd360_core::eval::{self, Dataset, Metrics};
+use sd360_core::rig::{aligner::Aligner, Rig};
 use sd360_core::pipeline::Estimator;
 use sd360_core::preprocess::Padding;
 use std::path::Path;
@@ -115,6 +116,10 @@ fn check_args(a: &EvalArgs) -> Result<()> {
 }
 
 fn run(a: &EvalArgs, estimator: &mut Estimator, dataset: &Dataset, baseline: f64) -> Result<Evaluation> {
+    let mut aligner = match &a.rig {
+        Some(p) => Some(Aligner::new(Rig::read(p)?)),
+        None => None,
+    };
     let bar = ProgressBar::new(dataset.samples.len() as u64).with_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}")
             .expect("progress template"),
@@ -123,7 +128,7 @@ fn run(a: &EvalArgs, estimator: &mut Estimator, dataset: &Dataset, baseline: f64
     let result = (|| -> Result<()> {
         for sample in &dataset.samples {
             bar.set_message(sample.name.clone());
-            let r = eval::evaluate_sample(estimator, sample, baseline, a.min_confidence)?;
+            let r = eval::evaluate_sample(estimator, aligner.as_mut(), sample, baseline, a.min_confidence)?;
             if let Some(dir) = &a.error_maps {
                 let path = dir.join(format!("{}.disp_error.png", sample.name));
                 eval::write_error_map(&path, &r.prediction, &r.ground_truth, r.valid.as_ref(), a.error_max)?;

@@ -1,13 +1,15 @@
 //! `sd360 infer`: one pair, or every pair of two directories.
 
 use super::{check_ply_path, check_preview_path, estimator};
-use crate::args::{InferArgs, MethodArg, OutputKind};
+use crate::args::{FrameArg, InferArgs, MethodArg, OutputKind};
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use sd360_core::io::{color, maps, ply, preview};
 use sd360_core::photometric::{self, Photometric};
 use sd360_core::pipeline::{Estimate, Estimator};
 use sd360_core::pointcloud::{self, CloudOptions};
+use sd360_core::rig::aligner::Aligner;
+use sd360_core::rig::Rig;
 use sd360_core::MapKind;
 use std::path::{Path, PathBuf};
 
@@ -70,13 +72,24 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     if a.top_dir.is_none() {
         single.check()?;
     }
+    let mut aligner = match &a.rig {
+        Some(path) => {
+            let rig = Rig::read(path)?;
+            if rig.is_ideal() {
+                eprintln!("sd360: {}: a perfectly built rig, the images are used as they are", path.display());
+            }
+            Some(Aligner::new(rig))
+        }
+        None => None,
+    };
+    let baseline = a.run.baseline.or_else(|| aligner.as_ref().and_then(|al| al.rig.baseline));
     let (mut estimator, _) = estimator::build(&a.run)?;
-    let clouds = CloudOptions { min_range: 0.0, max_range: a.max_range, pole_crop: a.pole_crop };
+    let ctx = Shared { a, baseline, clouds: CloudOptions { min_range: 0.0, max_range: a.max_range, pole_crop: a.pole_crop } };
     match (&a.top_dir, &a.bottom_dir, &a.out_dir) {
-        (Some(t), Some(b), Some(o)) => directory(a, &mut estimator, &clouds, t, b, o),
+        (Some(t), Some(b), Some(o)) => directory(&ctx, &mut estimator, &mut aligner, t, b, o),
         _ => {
             let (top, bottom) = (a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap());
-            if let Some(p) = pair(a, &mut estimator, &clouds, top, bottom, &single)? {
+            if let Some(p) = pair(&ctx, &mut estimator, &mut aligner, top, bottom, &single)? {
                 println!("{}", photometric_line(&top.display().to_string(), &p));
             }
             Ok(())
@@ -84,25 +97,44 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     }
 }
 
+/// What every pair of one run shares.
+struct Shared<'a> {
+    a: &'a InferArgs,
+    /// The flag's, else the rig file's, else none (the model's).
+    baseline: Option<f64>,
+    clouds: CloudOptions,
+}
+
 /// Runs one pair and writes its outputs; returns its photometric figures when asked for them.
 fn pair(
-    a: &InferArgs,
+    ctx: &Shared,
     estimator: &mut Estimator,
-    clouds: &CloudOptions,
+    aligner: &mut Option<Aligner>,
     top: &Path,
     bottom: &Path,
     targets: &Targets,
 ) -> Result<Option<Photometric>> {
     let (t, b) = color::read_pair(top, bottom)?;
+    // With a rig, depth is estimated in the rig frame and, unless asked for that frame, turned
+    // back to the top camera's pixels; the photometric check is made where the matching was.
+    let (t_rig, b_rig) = match aligner.as_mut() {
+        Some(al) => {
+            let (t2, b2) = al.align(&t, &b);
+            (Some(t2), Some(b2))
+        }
+        None => (None, None),
+    };
+    let (tm, bm) = (t_rig.as_ref().unwrap_or(&t), b_rig.as_ref().unwrap_or(&b));
     let estimate = estimator
-        .estimate(&t, &b, a.run.baseline)
+        .estimate(tm, bm, ctx.baseline)
         .with_context(|| format!("{} + {}", top.display(), bottom.display()))?;
-    write(&estimate, &t, clouds, targets)?;
-    if !a.photometric {
-        return Ok(None);
+    let photometric = if ctx.a.photometric { Some(photometric::check(tm, bm, &estimate.disparity)?) } else { None };
+    match aligner.as_mut() {
+        Some(al) if ctx.a.frame == FrameArg::Top => write(&al.to_top_frame(&estimate), &t, ply::TOP_FRAME, ctx, targets)?,
+        Some(_) => write(&estimate, tm, ply::RIG_FRAME, ctx, targets)?,
+        None => write(&estimate, &t, ply::TOP_FRAME, ctx, targets)?,
     }
-    let p = photometric::check(&t, &b, &estimate.disparity)?;
-    Ok(Some(p))
+    Ok(photometric)
 }
 
 fn photometric_line(name: &str, p: &Photometric) -> String {
@@ -112,7 +144,7 @@ fn photometric_line(name: &str, p: &Photometric) -> String {
     )
 }
 
-fn write(e: &Estimate, top: &color::ColorImage, clouds: &CloudOptions, targets: &Targets) -> Result<()> {
+fn write(e: &Estimate, top: &color::ColorImage, frame: &str, ctx: &Shared, targets: &Targets) -> Result<()> {
     if let Some(p) = &targets.depth {
         maps::write_map(p, &e.depth, MapKind::Depth)?;
     }
@@ -123,8 +155,8 @@ fn write(e: &Estimate, top: &color::ColorImage, clouds: &CloudOptions, targets: 
         preview::write_preview(p, &e.depth, MapKind::Depth)?;
     }
     if let Some(p) = &targets.ply {
-        let cloud = pointcloud::from_depth(&e.depth, Some(top), clouds)?;
-        ply::write_ply(p, &cloud, ply::PlyFormat::default())?;
+        let cloud = pointcloud::from_depth(&e.depth, Some(top), &ctx.clouds)?;
+        ply::write_ply(p, &cloud, ply::PlyFormat::default(), frame)?;
     }
     if let Some(p) = &targets.confidence {
         let conf = e.confidence.as_ref().context("this method gives no confidence")?;
@@ -138,23 +170,30 @@ fn is_image(path: &Path) -> bool {
     matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg"))
 }
 
-fn directory(
-    a: &InferArgs,
-    estimator: &mut Estimator,
-    clouds: &CloudOptions,
-    top_dir: &Path,
-    bottom_dir: &Path,
-    out_dir: &Path,
-) -> Result<()> {
-    let mut tops: Vec<PathBuf> = std::fs::read_dir(top_dir)
-        .with_context(|| format!("{}: cannot list directory", top_dir.display()))?
+/// The .png and .jpg files of a directory, sorted by name.
+pub(super) fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
+    let mut tops: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("{}: cannot list directory", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
         .filter(|p| p.is_file() && is_image(p))
         .collect();
     tops.sort();
     if tops.is_empty() {
-        bail!("{}: no .png or .jpg images", top_dir.display());
+        bail!("{}: no .png or .jpg images", dir.display());
     }
+    Ok(tops)
+}
+
+fn directory(
+    ctx: &Shared,
+    estimator: &mut Estimator,
+    aligner: &mut Option<Aligner>,
+    top_dir: &Path,
+    bottom_dir: &Path,
+    out_dir: &Path,
+) -> Result<()> {
+    let a = ctx.a;
+    let tops = list_images(top_dir)?;
     std::fs::create_dir_all(out_dir).with_context(|| format!("{}: cannot create", out_dir.display()))?;
     let ext = a.format.extension();
     let bar = ProgressBar::new(tops.len() as u64).with_style(
@@ -178,7 +217,7 @@ fn directory(
         bar.set_message(stem.to_string());
         let bottom = bottom_dir.join(name);
         let result = if bottom.is_file() {
-            pair(a, estimator, clouds, top, &bottom, &targets)
+            pair(ctx, estimator, aligner, top, &bottom, &targets)
         } else {
             Err(anyhow::anyhow!("{}: no bottom image for {}", bottom.display(), top.display()))
         };

@@ -1,5 +1,6 @@
 //! One module per group of subcommands; each checks its outputs' formats before doing any work.
 
+mod align;
 mod bench;
 mod convert;
 mod estimator;
@@ -13,6 +14,7 @@ use std::path::Path;
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Infer(a) => infer::infer(&a),
+        Command::Align(a) => align::align(&a),
         Command::Synth(a) => crate::synth::run(&a),
         Command::Depth(a) => convert::depth(&a),
         Command::Pointcloud(a) => convert::pointcloud(&a),

@@ -27,6 +27,7 @@ use crate::io::color::write_rgb8_png;
 use crate::io::preview;
 use crate::map::ScalarMap;
 use crate::pipeline::Estimator;
+use crate::rig::aligner::Aligner;
 use crate::preprocess;
 use std::path::Path;
 use std::time::Instant;
@@ -88,8 +89,11 @@ impl SampleResult {
 /// Reads one sample, brings it to the estimator's evaluation size (a network's trained size),
 /// runs the estimator and scores the disparity (depth by Eq. 1 with `baseline` metres); where the
 /// estimator gives a confidence, also over the pixels of at least `min_confidence`.
+/// With `aligner`, both images are first turned onto the rig's axis and the estimate turned back
+/// into the top camera's frame, where the ground truth is.
 pub fn evaluate_sample(
     estimator: &mut Estimator,
+    aligner: Option<&mut Aligner>,
     sample: &Sample,
     baseline: f64,
     min_confidence: f32,
@@ -97,14 +101,21 @@ pub fn evaluate_sample(
     let LoadedSample { top, bottom, disparity, valid } = sample.load()?;
     let source_size = (top.height, top.width);
     let (h, w) = estimator.eval_size(top.height, top.width);
-    let top = preprocess::resize_color(&top, h, w);
-    let bottom = preprocess::resize_color(&bottom, h, w);
+    let mut top = preprocess::resize_color(&top, h, w);
+    let mut bottom = preprocess::resize_color(&bottom, h, w);
+    let mut aligner = aligner;
+    if let Some(al) = aligner.as_deref_mut() {
+        (top, bottom) = al.align(&top, &bottom);
+    }
     let gt = dataset::resize_nearest(&disparity, h, w);
     let valid = valid.map(|m| dataset::resize_mask(&m, h, w));
     let start = Instant::now();
-    let estimate = estimator
+    let mut estimate = estimator
         .estimate(&top, &bottom, Some(baseline))
         .map_err(|e| Error::data(&sample.top, format!("inference failed: {e}")))?;
+    if let Some(al) = aligner {
+        estimate = al.to_top_frame(&estimate);
+    }
     let seconds = start.elapsed().as_secs_f64();
     let metrics = image_metrics(&estimate.disparity, &gt, baseline, valid.as_ref())?;
     let confident = match &estimate.confidence {

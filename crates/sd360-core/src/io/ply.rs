@@ -14,18 +14,24 @@ pub enum PlyFormat {
     Ascii,
 }
 
-pub fn write_ply(path: &Path, cloud: &PointCloud, format: PlyFormat) -> Result<()> {
-    write_atomic(path, |w| encode(w, cloud, format))
+/// The frame of a cloud made from the top camera's depth map as it came.
+pub const TOP_FRAME: &str = "top camera frame";
+/// The frame of a cloud made in a rig's aligned view (`sd360 infer --rig --frame rig`).
+pub const RIG_FRAME: &str = "rig frame (z along the baseline)";
+
+/// Writes a cloud whose points are in `frame` (recorded in the header, e.g. [`TOP_FRAME`]).
+pub fn write_ply(path: &Path, cloud: &PointCloud, format: PlyFormat, frame: &str) -> Result<()> {
+    write_atomic(path, |w| encode(w, cloud, format, frame))
 }
 
-fn encode(w: &mut dyn Write, cloud: &PointCloud, format: PlyFormat) -> std::io::Result<()> {
+fn encode(w: &mut dyn Write, cloud: &PointCloud, format: PlyFormat, frame: &str) -> std::io::Result<()> {
     let format_name = match format {
         PlyFormat::BinaryLittleEndian => "binary_little_endian",
         PlyFormat::Ascii => "ascii",
     };
     write!(
         w,
-        "ply\nformat {format_name} 1.0\ncomment sd360 point cloud, top camera frame, metres, z up\n\
+        "ply\nformat {format_name} 1.0\ncomment sd360 point cloud, {frame}, metres, z up\n\
          element vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
          property uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
         cloud.len()
@@ -58,7 +64,7 @@ mod tests {
     #[test]
     fn binary_layout_is_15_bytes_per_vertex() {
         let mut buf = Vec::new();
-        encode(&mut buf, &cloud(), PlyFormat::BinaryLittleEndian).unwrap();
+        encode(&mut buf, &cloud(), PlyFormat::BinaryLittleEndian, TOP_FRAME).unwrap();
         let header_end = buf.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
         let body = &buf[header_end..];
         assert_eq!(body.len(), 2 * 15);
@@ -70,7 +76,7 @@ mod tests {
     #[test]
     fn ascii_lists_one_vertex_per_line() {
         let mut buf = Vec::new();
-        encode(&mut buf, &cloud(), PlyFormat::Ascii).unwrap();
+        encode(&mut buf, &cloud(), PlyFormat::Ascii, TOP_FRAME).unwrap();
         let text = String::from_utf8(buf).unwrap();
         assert!(text.ends_with("end_header\n1 -2.5 0.125 255 0 7\n0 0 3 1 2 3\n"), "{text}");
     }

@@ -1,0 +1,191 @@
+//! `sd360 align` and `--rig` end to end on rendered pairs with a known rig error: the rotation is
+//! found, depth through the rig is as good as the perfectly built rig's, bad pairs are refused.
+
+use sd360_core::io::color::{read_color, write_rgb8_png};
+use sd360_core::serde_json;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use std::sync::OnceLock;
+
+fn sd360<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_sd360")).args(args).output().expect("run sd360")
+}
+
+fn ok(o: &Output) -> String {
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    String::from_utf8_lossy(&o.stdout).into_owned()
+}
+
+fn fails(o: &Output) -> String {
+    assert_eq!(o.status.code(), Some(1), "stdout: {}", String::from_utf8_lossy(&o.stdout));
+    let e = String::from_utf8_lossy(&o.stderr).into_owned();
+    let errors: Vec<&str> = e.lines().filter(|l| l.starts_with("sd360: error:")).collect();
+    assert_eq!(errors.len(), 1, "not one error line: {e}");
+    errors[0].to_owned()
+}
+
+/// The same two rooms rendered at 512 rows with the bottom camera tilted 0.5° and turned 3°
+/// (`mis`) and with a perfectly built rig (`perfect`).
+fn renders() -> &'static Path {
+    static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
+    DIR.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        for (name, tilt, yaw) in [("mis", "0.5", "3"), ("perfect", "0", "0")] {
+            let out = dir.path().join(name);
+            ok(&sd360(&[
+                "synth", "--out", out.to_str().unwrap(), "--count", "2", "--height", "512", "--split", "test",
+                "--seed", "5", "--misalign-tilt", tilt, "--misalign-yaw", yaw,
+            ]));
+        }
+        dir
+    })
+    .path()
+}
+
+fn image(split: &str, side: &str, n: usize) -> PathBuf {
+    renders().join(split).join("test").join(side).join(format!("{n}.png"))
+}
+
+fn matrix(v: &serde_json::Value) -> [[f64; 3]; 3] {
+    let rows: Vec<Vec<f64>> = serde_json::from_value(v.clone()).unwrap();
+    std::array::from_fn(|i| std::array::from_fn(|j| rows[i][j]))
+}
+
+/// Angle between two rotations, degrees.
+fn angle(a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> f64 {
+    // trace(a·bᵀ)
+    let t: f64 = (0..3).map(|i| (0..3).map(|k| a[i][k] * b[i][k]).sum::<f64>()).sum();
+    ((t - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+fn truth() -> [[f64; 3]; 3] {
+    let meta: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(renders().join("mis/test/meta.json")).unwrap()).unwrap();
+    matrix(&meta["misalign"]["bottom_to_top"])
+}
+
+fn estimated(rig: &Path) -> [[f64; 3]; 3] {
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(rig).unwrap()).unwrap();
+    assert_eq!(v["format"], "sd360-rig");
+    matrix(&v["bottom_to_top"]["matrix"])
+}
+
+fn rig_of_both_pairs() -> &'static Path {
+    static RIG: OnceLock<PathBuf> = OnceLock::new();
+    RIG.get_or_init(|| {
+        let rig = renders().join("rig.json");
+        let (t0, b0, t1, b1) = (image("mis", "image_up", 0), image("mis", "image_down", 0), image("mis", "image_up", 1), image("mis", "image_down", 1));
+        let out = ok(&sd360(&[
+            "align".as_ref(), t0.as_os_str(), b0.as_os_str(), t1.as_os_str(), b1.as_os_str(),
+            "-o".as_ref(), rig.as_os_str(), "--baseline".as_ref(), "0.2".as_ref(),
+        ]));
+        assert!(out.contains("over 2 pairs"), "{out}");
+        rig
+    })
+}
+
+#[test]
+fn the_rotation_is_found_from_one_pair_and_better_from_two() {
+    let dir = tempfile::tempdir().unwrap();
+    let one = dir.path().join("one.json");
+    ok(&sd360(&[
+        "align".as_ref(), image("mis", "image_up", 0).as_os_str(), image("mis", "image_down", 0).as_os_str(),
+        "-o".as_ref(), one.as_os_str(),
+    ]));
+    let e1 = angle(estimated(&one), truth());
+    let e2 = angle(estimated(rig_of_both_pairs()), truth());
+    // Measured 0.045° and 0.02°; 0.1° and 0.05° leave room for other CPUs' rounding.
+    assert!(e1 < 0.1, "one pair: {e1}°");
+    assert!(e2 < 0.05, "two pairs: {e2}°");
+    // A perfect rig is found perfect.
+    let p = dir.path().join("perfect.json");
+    ok(&sd360(&[
+        "align".as_ref(), image("perfect", "image_up", 0).as_os_str(), image("perfect", "image_down", 0).as_os_str(),
+        "-o".as_ref(), p.as_os_str(),
+    ]));
+    let id = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    assert!(angle(estimated(&p), id) < 0.05);
+}
+
+fn disparity_mae(data: &Path, rig: Option<&Path>) -> f64 {
+    let dir = tempfile::tempdir().unwrap();
+    let report = dir.path().join("r.json");
+    let mut args: Vec<&std::ffi::OsStr> = vec!["eval".as_ref(), "--data".as_ref(), data.as_os_str(), "--report".as_ref(), report.as_os_str()];
+    if let Some(r) = rig {
+        args.extend(["--rig".as_ref(), r.as_os_str()]);
+    }
+    ok(&sd360(&args));
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(report).unwrap()).unwrap();
+    v["overall"]["disp_mae"].as_f64().unwrap()
+}
+
+#[test]
+fn depth_through_the_rig_is_as_good_as_the_perfect_rigs() {
+    let perfect = disparity_mae(&renders().join("perfect/test"), None);
+    let raw = disparity_mae(&renders().join("mis/test"), None);
+    let aligned = disparity_mae(&renders().join("mis/test"), Some(rig_of_both_pairs()));
+    assert!(raw > 2.0 * perfect, "misalignment should hurt: {raw} vs {perfect}");
+    assert!(aligned < 1.1 * perfect, "aligned {aligned} vs perfect {perfect} (raw {raw})");
+}
+
+#[test]
+fn infer_writes_in_the_top_frame_or_the_rig_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let rig = rig_of_both_pairs();
+    let (t, b) = (image("mis", "image_up", 0), image("mis", "image_down", 0));
+    for frame in ["top", "rig"] {
+        let ply = dir.path().join(format!("{frame}.ply"));
+        let depth = dir.path().join(format!("{frame}.npy"));
+        let err = ok(&sd360(&[
+            "infer".as_ref(), t.as_os_str(), b.as_os_str(), "--rig".as_ref(), rig.as_os_str(), "--frame".as_ref(),
+            frame.as_ref(), "--ply".as_ref(), ply.as_os_str(), "-o".as_ref(), depth.as_os_str(),
+        ]));
+        let _ = err;
+        let head = std::fs::read(&ply).unwrap();
+        let head = String::from_utf8_lossy(&head[..200]);
+        let want = if frame == "top" { "top camera frame" } else { "rig frame" };
+        assert!(head.contains(want), "{head}");
+    }
+}
+
+#[test]
+fn bad_pairs_are_refused_with_the_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rig.json");
+    // Two different rooms.
+    let e = fails(&sd360(&[
+        "align".as_ref(), image("mis", "image_up", 0).as_os_str(), image("mis", "image_down", 1).as_os_str(),
+        "-o".as_ref(), out.as_os_str(),
+    ]));
+    assert!(e.contains("one rig"), "{e}");
+    // A mirrored bottom image.
+    let b = read_color(&image("mis", "image_down", 0)).unwrap();
+    let mut rgb = b.to_rgb8();
+    for row in rgb.chunks_exact_mut(3 * b.width) {
+        let px: Vec<[u8; 3]> = row.chunks_exact(3).rev().map(|p| [p[0], p[1], p[2]]).collect();
+        row.copy_from_slice(px.concat().as_slice());
+    }
+    let mirrored = dir.path().join("mirrored.png");
+    write_rgb8_png(&mirrored, b.width, b.height, &rgb).unwrap();
+    let e = fails(&sd360(&[
+        "align".as_ref(), image("mis", "image_up", 0).as_os_str(), mirrored.as_os_str(), "-o".as_ref(), out.as_os_str(),
+    ]));
+    assert!(e.contains("mirrored"), "{e}");
+    // An odd number of files, and the wrong output type.
+    let e = fails(&sd360(&[
+        "align".as_ref(), image("mis", "image_up", 0).as_os_str(), image("mis", "image_down", 0).as_os_str(),
+        image("mis", "image_up", 1).as_os_str(), "-o".as_ref(), out.as_os_str(),
+    ]));
+    assert!(e.contains("odd number"), "{e}");
+    let e = fails(&sd360(&["align", "a.png", "b.png", "-o", "rig.txt"]));
+    assert!(e.contains("rig.txt") && e.contains(".json"), "{e}");
+    assert!(!out.exists());
+    // A rig file that is not one is named.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, "{}").unwrap();
+    let e = fails(&sd360(&[
+        "infer".as_ref(), image("mis", "image_up", 0).as_os_str(), image("mis", "image_down", 0).as_os_str(),
+        "--rig".as_ref(), bad.as_os_str(), "-o".as_ref(), dir.path().join("d.npy").as_os_str(),
+    ]));
+    assert!(e.contains("bad.json") && e.contains("not an sd360 rig file"), "{e}");
+}
