@@ -239,6 +239,12 @@ pub struct InferArgs {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum FramesArg {
+    Optical,
+    Sd360,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum FrameArg {
     /// The top camera's own frame: outputs line up with the top input image.
     Top,
@@ -276,8 +282,19 @@ impl MapFormat {
 #[derive(Debug, Args)]
 pub struct AlignArgs {
     /// Pairs as TOP BOTTOM [TOP BOTTOM ...] (PNG or JPEG, 2:1, one size per pair).
-    #[arg(required_unless_present = "top_dir", num_args = 2..)]
+    #[arg(required_unless_present_any = ["top_dir", "import"], num_args = 2..)]
     pub pairs: Vec<PathBuf>,
+    /// Instead of matching images: a calibration file, Kalibr's camchain (.yaml) or a stereo
+    /// calibration (.json: OpenCV's R and T, top camera first, or euler_deg).
+    #[arg(long, conflicts_with_all = ["pairs", "top_dir"])]
+    pub import: Option<PathBuf>,
+    /// With a camchain: the top and the bottom camera's names, as TOP,BOTTOM.
+    #[arg(long, value_delimiter = ',', default_values = ["cam0", "cam1"], value_name = "TOP,BOTTOM", requires = "import")]
+    pub cameras: Vec<String>,
+    /// The calibration file's camera frames: optical (x right, y down, z toward the image centre
+    /// column; Kalibr, OpenCV) or sd360 (x toward the centre column, y left, z up).
+    #[arg(long, value_enum, default_value_t = FramesArg::Optical, requires = "import")]
+    pub frames: FramesArg,
     /// Every pair of two directories (matched by file name).
     #[arg(long, requires = "bottom_dir", conflicts_with = "pairs")]
     pub top_dir: Option<PathBuf>,

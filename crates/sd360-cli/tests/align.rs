@@ -189,3 +189,28 @@ fn bad_pairs_are_refused_with_the_reason() {
     ]));
     assert!(e.contains("bad.json") && e.contains("not an sd360 rig file"), "{e}");
 }
+
+#[test]
+fn calibration_files_are_imported() {
+    let dir = tempfile::tempdir().unwrap();
+    // Kalibr: the bottom camera 0.2 m below the top one (optical y points down), turned 2° about
+    // the optical y axis (the vertical).
+    let (s, c) = 2f64.to_radians().sin_cos();
+    let yaml = format!(
+        "cam0:\n  camera_model: omni\ncam1:\n  T_cn_cnm1:\n  - [{c}, 0.0, {s}, 0.0]\n  - [0.0, 1.0, 0.0, -0.2]\n  - [{}, 0.0, {c}, 0.0]\n  - [0.0, 0.0, 0.0, 1.0]\n",
+        -s
+    );
+    let chain = dir.path().join("camchain.yaml");
+    std::fs::write(&chain, yaml).unwrap();
+    let rig = dir.path().join("rig.json");
+    let out = ok(&sd360(&["align".as_ref(), "--import".as_ref(), chain.as_os_str(), "-o".as_ref(), rig.as_os_str()]));
+    assert!(out.contains("tilted 0.000°") && out.contains("turned") && out.contains("0.2000 m"), "{out}");
+    let v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&rig).unwrap()).unwrap();
+    assert!((v["baseline_m"].as_f64().unwrap() - 0.2).abs() < 1e-12);
+    assert!((v["bottom_to_top"]["angle_deg"].as_f64().unwrap() - 2.0).abs() < 1e-9);
+    let e = fails(&sd360(&[
+        "align".as_ref(), "--import".as_ref(), chain.as_os_str(), "--cameras".as_ref(), "cam0,cam3".as_ref(),
+        "-o".as_ref(), rig.as_os_str(),
+    ]));
+    assert!(e.contains("camchain.yaml") && e.contains("cam3"), "{e}");
+}

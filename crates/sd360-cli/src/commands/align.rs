@@ -1,10 +1,12 @@
 //! `sd360 align`: a rig file from one or more pairs of that rig.
 
-use crate::args::AlignArgs;
+use crate::args::{AlignArgs, FramesArg};
 use anyhow::{bail, Context, Result};
 use sd360_core::io::color;
 use sd360_core::rig::align::{align as estimate, AlignParams, PairInput};
-use std::path::PathBuf;
+use sd360_core::rig::import::{self, Frames};
+use sd360_core::rig::tilt_and_turn;
+use std::path::{Path, PathBuf};
 
 fn pair_paths(a: &AlignArgs) -> Result<Vec<(PathBuf, PathBuf)>> {
     if let (Some(t), Some(b)) = (&a.top_dir, &a.bottom_dir) {
@@ -37,6 +39,9 @@ pub fn align(a: &AlignArgs) -> Result<()> {
     }
     if a.max_rows < 64 {
         bail!("--max-rows must be at least 64, got {}", a.max_rows);
+    }
+    if let Some(file) = &a.import {
+        return import(a, file);
     }
     let paths = pair_paths(a)?;
     let mut images = Vec::new();
@@ -77,6 +82,39 @@ pub fn align(a: &AlignArgs) -> Result<()> {
         found.matched_height,
         found.pairs.len(),
         a.output.display()
+    );
+    Ok(())
+}
+
+fn import(a: &AlignArgs, file: &Path) -> Result<()> {
+    let frames = match a.frames {
+        FramesArg::Optical => Frames::Optical,
+        FramesArg::Sd360 => Frames::Sd360,
+    };
+    if a.cameras.len() != 2 {
+        bail!("--cameras takes two names, TOP,BOTTOM (got {})", a.cameras.join(","));
+    }
+    let ext = file.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+    let mut rig = match ext.as_deref() {
+        Some("yaml" | "yml") => import::from_kalibr(file, &a.cameras[0], &a.cameras[1], frames)?,
+        Some("json") => import::from_stereo_json(file, frames)?,
+        _ => bail!("{}: expected a Kalibr camchain (.yaml) or a stereo calibration (.json)", file.display()),
+    };
+    if a.baseline.is_some() {
+        rig.baseline = a.baseline;
+    }
+    let source = sd360_core::serde_json::json!({"imported_from": file.display().to_string()});
+    rig.write(&a.output, Some(source))?;
+    let (tilt, turn) = tilt_and_turn(rig.bottom_to_top);
+    let (axis_tilt, _) = tilt_and_turn(rig.top_to_rig);
+    let baseline = rig.baseline.map_or("unknown".to_string(), |b| format!("{b:.4} m"));
+    println!(
+        "bottom camera tilted {tilt:.3}° and turned {turn:.3}° against the top one, the baseline \
+         {axis_tilt:.3}° off the top camera's vertical, {baseline}; written to {}",
+        a.output.display(),
+        tilt = tilt.to_degrees(),
+        turn = turn.to_degrees(),
+        axis_tilt = axis_tilt.to_degrees(),
     );
     Ok(())
 }

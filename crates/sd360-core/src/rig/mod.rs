@@ -10,6 +10,7 @@
 pub mod align;
 pub mod aligner;
 pub mod estimate;
+pub mod import;
 pub mod matching;
 pub mod reproject;
 
