@@ -307,6 +307,15 @@ pub struct AlignArgs {
     /// tell it; `sd360 infer --rig` then uses it).
     #[arg(long)]
     pub baseline: Option<f64>,
+    /// Level the top camera by the XMP pose tags of the top images (GPano:PosePitchDegrees and
+    /// PoseRollDegrees, written by Ricoh Theta and others), the bar taken as plumb: the rig frame's
+    /// vertical is then gravity's.
+    #[arg(long)]
+    pub pose_tags: bool,
+    /// With --pose-tags: no matching; the bottom camera is levelled by its own tags too and only
+    /// the turn between the two comes from the images (as good as the cameras' tilt sensors).
+    #[arg(long, requires = "pose_tags")]
+    pub no_matching: bool,
     /// Larger images are matched at this height.
     #[arg(long, default_value_t = 1024)]
     pub max_rows: usize,

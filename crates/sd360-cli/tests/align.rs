@@ -214,3 +214,55 @@ fn calibration_files_are_imported() {
     ]));
     assert!(e.contains("camchain.yaml") && e.contains("cam3"), "{e}");
 }
+
+/// A JPEG copy of `png` carrying GPano pose tags.
+fn jpeg_with_tags(png: &Path, out: &Path, pitch: f64, roll: f64) {
+    let img = read_color(png).unwrap();
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, 95)
+        .encode(&img.to_rgb8(), img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8)
+        .unwrap();
+    let xmp = format!(
+        r#"<x:xmpmeta xmlns:x="adobe:ns:meta/"><rdf:RDF xmlns:rdf="http://www.w3.org/1999/02/22-rdf-syntax-ns#"><rdf:Description xmlns:GPano="http://ns.google.com/photos/1.0/panorama/" GPano:PosePitchDegrees="{pitch}" GPano:PoseRollDegrees="{roll}"/></rdf:RDF></x:xmpmeta>"#
+    );
+    let mut segment = b"http://ns.adobe.com/xap/1.0/\0".to_vec();
+    segment.extend(xmp.as_bytes());
+    let mut file = jpeg[..2].to_vec();
+    file.extend([0xFF, 0xE1]);
+    file.extend(((segment.len() + 2) as u16).to_be_bytes());
+    file.extend(segment);
+    file.extend(&jpeg[2..]);
+    std::fs::write(out, file).unwrap();
+}
+
+#[test]
+fn pose_tags_level_the_cameras_without_matching() {
+    use glam::DMat3;
+    let dir = tempfile::tempdir().unwrap();
+    // The bottom camera's rendered error is a tilt after a turn; its tags hold the tilt as pitch
+    // and roll (Google's convention: camera to level = Ry(−pitch)·Rx(roll)), the turn is left to
+    // the images.
+    let t = truth();
+    let m = DMat3::from_cols_array_2d(&t).transpose();
+    let tilt_only = DMat3::from_rotation_z(-3f64.to_radians()) * m;
+    // Ry(−p)·Rx(r) = tilt_only, read off its third row and column.
+    let pitch = (tilt_only.x_axis.z).asin().to_degrees();
+    let roll = (tilt_only.y_axis.z / tilt_only.z_axis.z).atan().to_degrees();
+    let (top, bottom) = (dir.path().join("top.jpg"), dir.path().join("bottom.jpg"));
+    jpeg_with_tags(&image("mis", "image_up", 0), &top, 0.0, 0.0);
+    jpeg_with_tags(&image("mis", "image_down", 0), &bottom, pitch, roll);
+    let rig = dir.path().join("rig.json");
+    let out = ok(&sd360(&[
+        "align".as_ref(), top.as_os_str(), bottom.as_os_str(), "--pose-tags".as_ref(), "--no-matching".as_ref(),
+        "-o".as_ref(), rig.as_os_str(),
+    ]));
+    assert!(out.contains("from the pose tags"), "{out}");
+    let err = angle(estimated(&rig), t);
+    assert!(err < 0.15, "{err}° ({out})");
+    // Without tags the flag is refused, naming the file.
+    let plain = image("mis", "image_up", 0);
+    let e = fails(&sd360(&[
+        "align".as_ref(), plain.as_os_str(), bottom.as_os_str(), "--pose-tags".as_ref(), "-o".as_ref(), rig.as_os_str(),
+    ]));
+    assert!(e.contains("0.png") && e.contains("GPano"), "{e}");
+}

@@ -3,7 +3,8 @@
 use crate::args::{AlignArgs, FramesArg};
 use anyhow::{bail, Context, Result};
 use sd360_core::io::color;
-use sd360_core::rig::align::{align as estimate, AlignParams, PairInput};
+use sd360_core::rig::align::{align as estimate, from_levelling as levelled, mean_levelling, AlignParams, PairInput};
+use sd360_core::rig::pose_tags::{self, PoseTags};
 use sd360_core::rig::import::{self, Frames};
 use sd360_core::rig::tilt_and_turn;
 use std::path::{Path, PathBuf};
@@ -59,7 +60,28 @@ pub fn align(a: &AlignArgs) -> Result<()> {
         .collect();
     let params = AlignParams { max_rows: a.max_rows, ..AlignParams::default() };
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build().context("starting threads")?;
-    let found = pool.install(|| estimate(&inputs, a.baseline, &params))?;
+    let top_level = if a.pose_tags { Some(mean_levelling(&tags_of(paths.iter().map(|p| &p.0))?)) } else { None };
+    if a.no_matching {
+        let bottom_level = mean_levelling(&tags_of(paths.iter().map(|p| &p.1))?);
+        let top_level = top_level.expect("--no-matching requires --pose-tags");
+        let rig = pool.install(|| levelled(&inputs, top_level, bottom_level, a.baseline, &params))?;
+        let note = sd360_core::serde_json::json!({"levelled_by": "GPano pose tags of both cameras (bar taken as plumb); turn from column profiles", "pairs": paths.len()});
+        rig.write(&a.output, Some(note))?;
+        let (tilt, turn) = tilt_and_turn(rig.bottom_to_top);
+        println!(
+            "from the pose tags: bottom camera tilted {:.3}° and turned {:.3}° against the top one, the top camera {:.3}° off level; written to {}",
+            tilt.to_degrees(),
+            turn.to_degrees(),
+            tilt_and_turn(rig.top_to_rig).0.to_degrees(),
+            a.output.display()
+        );
+        return Ok(());
+    }
+    let mut found = pool.install(|| estimate(&inputs, a.baseline, &params))?;
+    if let Some(level) = top_level {
+        found.rig.top_to_rig = level;
+        eprintln!("sd360 align: the top camera is {:.3}° off level by its pose tags; the rig frame is levelled by them", tilt_and_turn(level).0.to_degrees());
+    }
     for p in &found.pairs {
         eprintln!(
             "sd360 align: {}: {} corners, {} matches, {} inliers, residual {:.4}°",
@@ -117,4 +139,15 @@ fn import(a: &AlignArgs, file: &Path) -> Result<()> {
         axis_tilt = axis_tilt.to_degrees(),
     );
     Ok(())
+}
+
+/// The pose tags of every image, or an error naming the first without them.
+fn tags_of<'a>(paths: impl Iterator<Item = &'a PathBuf>) -> Result<Vec<PoseTags>> {
+    paths
+        .map(|p| {
+            pose_tags::read(p)?.with_context(|| {
+                format!("{}: no GPano:PosePitchDegrees / PoseRollDegrees in its XMP (needed by --pose-tags)", p.display())
+            })
+        })
+        .collect()
 }

@@ -44,15 +44,22 @@ pub fn read_color(path: &Path) -> Result<ColorImage> {
             expected: ".png, .jpg, .jpeg",
         });
     }
+    use image::ImageDecoder;
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let decoded = image::ImageReader::new(std::io::Cursor::new(bytes))
+    let decode_error = |e: image::ImageError| Error::Decode {
+        path: path.to_owned(),
+        message: e.to_string(),
+    };
+    let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| Error::Decode {
-            path: path.to_owned(),
-            message: e.to_string(),
-        })?;
+        .into_decoder()
+        .map_err(decode_error)?;
+    // A camera mounted upside down or a mirrored export says so in EXIF; viewers show the image
+    // turned accordingly, and so do we.
+    let orientation = decoder.orientation().map_err(decode_error)?;
+    let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(decode_error)?;
+    decoded.apply_orientation(orientation);
     let rgb = decoded.to_rgb32f();
     Ok(ColorImage {
         height: rgb.height() as usize,
@@ -115,6 +122,28 @@ pub fn write_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> R
 mod tests {
     use super::*;
     use image::{ImageBuffer, Luma, Rgb, Rgba};
+
+    #[test]
+    fn exif_orientation_is_applied() {
+        // 32x16, black on the left half, white on the right; EXIF says "rotated 180°".
+        let (w, h) = (32u32, 16u32);
+        let rgb: Vec<u8> = (0..w * h).flat_map(|i| if i % w < w / 2 { [0u8; 3] } else { [255u8; 3] }).collect();
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new(&mut jpeg).encode(&rgb, w, h, image::ExtendedColorType::Rgb8).unwrap();
+        let mut exif = b"Exif\0\0II*\0\x08\0\0\0\x01\0".to_vec();
+        exif.extend([0x12, 0x01, 3, 0, 1, 0, 0, 0, 3, 0, 0, 0, 0, 0, 0, 0]);
+        let mut file = jpeg[..2].to_vec();
+        file.extend([0xFF, 0xE1]);
+        file.extend(((exif.len() + 2) as u16).to_be_bytes());
+        file.extend(exif);
+        file.extend(&jpeg[2..]);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("upside_down.jpg");
+        std::fs::write(&path, file).unwrap();
+        let img = read_color(&path).unwrap();
+        assert_eq!((img.width, img.height), (32, 16));
+        assert!(img.pixel(8, 2)[0] > 0.9 && img.pixel(8, 29)[0] < 0.1);
+    }
 
     #[test]
     fn reads_every_supported_layout() {

@@ -221,3 +221,42 @@ fn too_few(prepared: &[Prepared], matches: &[Vec<Bearing>]) -> Error {
         counts.join(", ")
     ))
 }
+
+/// Camera-to-level rotation of the mean pitch and roll of several shots' tags (a camera fixed on
+/// a rig: the tags differ by their noise).
+pub fn mean_levelling(tags: &[super::pose_tags::PoseTags]) -> DMat3 {
+    let n = tags.len().max(1) as f64;
+    let pitch = tags.iter().map(|t| t.pitch_deg).sum::<f64>() / n;
+    let roll = tags.iter().map(|t| t.roll_deg).sum::<f64>() / n;
+    super::pose_tags::PoseTags { pitch_deg: pitch, roll_deg: roll, heading_deg: None }.camera_to_level()
+}
+
+/// A rig from levelling alone: each camera levelled by its tags (`top_level`, `bottom_level`:
+/// camera to level), the turn between the levelled views from the pairs' column profiles. No
+/// matching; as good as the cameras' tilt sensors.
+pub fn from_levelling(pairs: &[PairInput], top_level: DMat3, bottom_level: DMat3, baseline: Option<f64>, p: &AlignParams) -> Result<Rig> {
+    if pairs.is_empty() {
+        return Err(Error::Invalid("no image pairs to align".into()));
+    }
+    let (mut c, mut s) = (0.0, 0.0);
+    for pair in pairs {
+        let top = grey(pair.top, p.max_rows).rotated(top_level);
+        let bottom = grey(pair.bottom, p.max_rows).rotated(bottom_level);
+        let guess = guess_yaw(&top, &bottom);
+        if guess.mirrored_score > guess.score + 0.1 || guess.score < p.min_profile_score {
+            return Err(Error::Invalid(format!(
+                "{}: the levelled images' columns do not agree at any turn (best correlation {:.2}, \
+                 mirrored {:.2}): are they two views of one place from one rig?",
+                pair.name, guess.score, guess.mirrored_score
+            )));
+        }
+        c += guess.yaw.cos();
+        s += guess.yaw.sin();
+    }
+    let turn = s.atan2(c);
+    Ok(Rig {
+        bottom_to_top: top_level.transpose() * DMat3::from_rotation_z(turn) * bottom_level,
+        top_to_rig: top_level,
+        baseline,
+    })
+}

@@ -12,6 +12,7 @@ pub mod aligner;
 pub mod estimate;
 pub mod import;
 pub mod matching;
+pub mod pose_tags;
 pub mod reproject;
 
 use crate::error::{Error, Result};
