@@ -574,6 +574,8 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         }
     }
 
+    bar.set_prefix("rig re-projection (one thread)");
+    let rig = super::bench_rig::time_reprojection(a.runs)?;
     bar.finish_and_clear();
     let load_after = load_average();
 
@@ -613,6 +615,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
             "peak_mib": r.peak_mib, "time_ratio": t, "peak_ratio": p, "error": r.error,
         })).collect::<Vec<_>>(),
         "verdict": verdict,
+        "rig_reprojection": rig,
         "workers": workers,
         "python_models": python_models,
         "python": python_reports,
@@ -624,6 +627,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
         sd360_core::io::write_atomic(p, |w| w.write_all(text.as_bytes()))?;
     }
     print_table(a, &rows, &ratios, &report);
+    super::bench_rig::print(&report["rig_reprojection"]);
     print_profiles(&report);
     if failures > 0 {
         bail!("{failures} of the measurements failed (see above)");

@@ -2,6 +2,7 @@
 
 mod align;
 mod bench;
+mod bench_rig;
 mod convert;
 mod estimator;
 mod eval;
