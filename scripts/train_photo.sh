@@ -5,12 +5,20 @@
 # Everything it writes is git-ignored (data/, runs/). Run it in the background:
 #   nohup bash scripts/train_photo.sh 7000 > runs/photo256.log 2>&1 &
 # SIGTERM (to this script or to runs/train_photo.pid) stops it cleanly at the next step.
+# TRAIN_THREADS sets the trainer's threads (default: all cores).
 #
 # Budget: 40,000 samples = 20,000 steps of 2 (10 epochs of 4,000 rooms), the last 20 % at a tenth
 # of the rate as in SPEC's recipe (the drop at epoch 8). The rate is a fine-tune's, 1e-4 then 1e-5,
 # not the recipe's 1e-3 from scratch: from the shipped weights, 60 steps at 1e-3 took 12
 # photographic validation images from 1.065 deg disparity MAE to 1.986, 60 steps at 1e-4 to 1.036
 # (2026-12-16, same seed and samples).
+#
+# Recipe v2 (runs/photo256-mix): the photographic rooms plus 1,000 procedural ones (data/synth256
+# train, the default model's own domain, 20 % of the samples). The photographic-only run
+# (runs/photo256, v1 of this recipe) forgot the procedural rooms: after 1,500 steps the procedural
+# test's disparity MAE rose from 0.397° to 0.514° and the photographic test's depth MAE from
+# 0.435 m to 0.489 m (while its disparity MAE fell from 1.103° to 1.014°). v2 starts from that run's
+# best weights when they are there (1,500 steps already paid for), else from the shipped model.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 budget=${1:-7000}   # seconds of training in this invocation
@@ -21,12 +29,20 @@ have=$(find "$data/train/valid_up" -name '*.png' 2>/dev/null | wc -l)
 if [ "$have" -lt "$train_count" ] || [ ! -d "$data/val" ]; then
   PHOTO_TRAIN=$train_count bash scripts/render_photo.sh
 fi
+mix_count=${MIX_TRAIN:-1000}
+have=$(find data/synth256/train/image_up -name '*.png' 2>/dev/null | wc -l)
+if [ "$have" -lt "$mix_count" ]; then
+  target/release/sd360 synth --out data/synth256 --split train --count "$mix_count" --height 256 --seed 2026
+fi
+init=../models/sd360-default.onnx
+if [ -f runs/photo256/best.pt ]; then init=../runs/photo256/best.pt; fi
 mkdir -p runs
 cd python-export
 PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --data "../$data" \
-  --out ../runs/photo256 \
-  --dataset-name "sd360-synth photographic v2, 256x512, seed 2027, $train_count rooms" \
-  --init-weights ../models/sd360-default.onnx \
+  --out ../runs/photo256-mix \
+  --mix-data ../data/synth256 --mix-limit "$mix_count" \
+  --dataset-name "sd360-synth photographic v2, 256x512, seed 2027, $train_count rooms + $mix_count procedural rooms (seed 2026)" \
+  --init-weights "$init" \
   --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
   --epochs 10 --lr 1e-4 --lr-decayed 1e-5 --lr-decay-epoch 8 --total-steps 20000 \
   --lcv-freeze-epochs 0 \

@@ -33,6 +33,9 @@ TRAIN_HELP = {
     "bf16": "bfloat16 autocast (CPU with AMX, or CUDA); regression stays fp32",
     "device": "auto, cpu or cuda",
     "train_limit": "use only the first N training samples",
+    "mix_data": "a second dataset root whose train split joins the training samples (e.g. the "
+                "procedural rooms, so a photographic fine-tune keeps its old domain)",
+    "mix_limit": "use only the first N training samples of --mix-data",
     "val_limit": "validate on the first N validation images only",
     "val_every_steps": "validate every K optimiser steps (0: after each epoch)",
     "val_wrap_pad": "circular padding columns per side for full-image validation",

@@ -139,6 +139,33 @@ class StereoPairs(Dataset):
         }
 
 
+class MixedPairs(Dataset):
+    """Several splits' samples in one index space: photographic rooms with a share of procedural
+    ones, so that a fine-tune keeps what the model knew (it forgot the procedural rooms without them:
+    +29 % disparity MAE after 1,500 photographic steps). Each part keeps its own masks and resizing."""
+
+    def __init__(self, parts: list[StereoPairs]):
+        self.parts = parts
+        self.offsets = np.cumsum([0] + [len(p) for p in parts])
+        self.augment = parts[0].augment
+        self.has_masks = all(p.has_masks for p in parts)
+
+    def set_epoch(self, epoch: int) -> None:
+        for p in self.parts:
+            p.set_epoch(epoch)
+
+    def __len__(self) -> int:
+        return int(self.offsets[-1])
+
+    def __getitem__(self, index: int) -> dict:
+        if not 0 <= index < len(self):
+            raise IndexError(index)
+        k = int(np.searchsorted(self.offsets, index, side="right") - 1)
+        item = self.parts[k][index - int(self.offsets[k])]
+        item["index"] = index
+        return item
+
+
 class EpochSampler(Sampler[int]):
     """A seeded permutation per epoch, split across ranks, that can start part-way through.
 

@@ -34,7 +34,7 @@ from tqdm import tqdm
 
 from .checkpoint import WEIGHTS_FORMAT, atomic_save, weights_record
 from .config import DEFAULT_BASELINE_M, DEFAULT_WRAP_PAD, MAX_DISP, ModelConfig
-from .data import Augment, EpochSampler, StereoPairs, collate
+from .data import Augment, EpochSampler, MixedPairs, StereoPairs, collate
 from .evaluate import autocast_context, evaluate
 from .loss import disparity_loss
 from .model import SD360Net
@@ -69,6 +69,8 @@ class TrainConfig:
     bf16: bool = False
     device: str = "auto"
     train_limit: int | None = None
+    mix_data: str | None = None  # a second root whose train split joins the training samples
+    mix_limit: int | None = None
     val_limit: int | None = None
     val_every_steps: int = 0  # 0: after every epoch
     val_wrap_pad: int = DEFAULT_WRAP_PAD
@@ -117,6 +119,10 @@ class Trainer:
         augment = cfg.aug if cfg.augment else Augment.none()
         self.train_set = StereoPairs(cfg.data, cfg.train_split, cfg.preprocess, cfg.height,
                                      cfg.crop_width, augment, cfg.seed, cfg.train_limit)
+        if cfg.mix_data:
+            extra = StereoPairs(cfg.mix_data, cfg.train_split, cfg.preprocess, cfg.height,
+                                cfg.crop_width, augment, cfg.seed, cfg.mix_limit)
+            self.train_set = MixedPairs([self.train_set, extra])
         sample = StereoPairs(cfg.data, cfg.train_split, cfg.preprocess, cfg.height, limit=1)[0]
         self.trained_hw = tuple(sample["disparity"].shape)
         self.val_set = None

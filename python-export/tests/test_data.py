@@ -131,3 +131,21 @@ def test_valid_up_masks_are_read_and_move_with_the_disparity(dataset_factory):
     (root / "train" / "valid_up" / "1.png").unlink()
     with pytest.raises(FileNotFoundError, match="valid_up"):
         StereoPairs(root, "train")
+
+
+def test_mixed_pairs_index_both_parts_in_order(dataset_factory):
+    from sd360_torch.data import MixedPairs
+
+    photo = StereoPairs(dataset_factory({"train": 3}, masks=True), "train")
+    plain = StereoPairs(dataset_factory({"train": 2}), "train")
+    mixed = MixedPairs([photo, plain])
+    assert len(mixed) == 5 and not mixed.has_masks
+    for i, (part, j) in enumerate([(photo, 0), (photo, 1), (photo, 2), (plain, 0), (plain, 1)]):
+        s = mixed[i]
+        assert s["index"] == i
+        torch.testing.assert_close(s["disparity"], part[j]["disparity"])
+        torch.testing.assert_close(s["valid"], part[j]["valid"])
+    with pytest.raises(IndexError):
+        mixed[5]
+    mixed.set_epoch(3)
+    assert photo.epoch == plain.epoch == 3

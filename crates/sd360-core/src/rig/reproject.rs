@@ -59,7 +59,10 @@ impl Reprojection {
         data.par_chunks_mut(w * 3).enumerate().for_each(|(r, out)| {
             let pos = &self.positions[r * w..(r + 1) * w];
             for (o, &[y, x]) in out.chunks_exact_mut(3).zip(pos) {
-                let v = bilinear(&image.data, h, w, y, x);
+                let mut v = Vec3::ZERO;
+                for (i, wt) in taps(h, w, y, x) {
+                    v += Vec3::from_slice(&image.data[3 * i..3 * i + 3]) * wt;
+                }
                 o.copy_from_slice(&v.to_array());
             }
         });
@@ -72,18 +75,7 @@ impl Reprojection {
         assert_eq!(image.len(), h * w, "reprojection map size");
         self.positions
             .par_iter()
-            .map(|&[y, x]| {
-                let (y0, x0) = (y.floor(), x.floor());
-                let (fy, fx) = (y - y0, x - x0);
-                let (y0, x0) = (y0 as i64, x0 as i64);
-                let px = |r: i64, c: i64| {
-                    let (r, c) = wrap(r, c, h, w);
-                    image[r * w + c]
-                };
-                let top = px(y0, x0) * (1.0 - fx) + px(y0, x0 + 1) * fx;
-                let bottom = px(y0 + 1, x0) * (1.0 - fx) + px(y0 + 1, x0 + 1) * fx;
-                top * (1.0 - fy) + bottom * fy
-            })
+            .map(|&[y, x]| taps(h, w, y, x).iter().map(|&(i, wt)| image[i] * wt).sum())
             .collect()
     }
 
@@ -117,23 +109,27 @@ fn wrap(r: i64, c: i64, h: usize, w: usize) -> (usize, usize) {
     (r.clamp(0, h - 1) as usize, c.rem_euclid(wi) as usize)
 }
 
+/// The four source pixels (indices into a row-major image) and weights of bilinear sampling at
+/// a fractional position.
 #[inline]
-fn bilinear(data: &[f32], h: usize, w: usize, y: f32, x: f32) -> Vec3 {
+fn taps(h: usize, w: usize, y: f32, x: f32) -> [(usize, f32); 4] {
     let (y0, x0) = (y.floor(), x.floor());
     let (fy, fx) = (y - y0, x - x0);
     let (y0, x0) = (y0 as i64, x0 as i64);
-    let px = |r: i64, c: i64| {
+    let at = |r: i64, c: i64| {
         let (r, c) = if r >= 0 && (r as usize) < h && c >= 0 && (c as usize) < w {
             (r as usize, c as usize)
         } else {
             wrap(r, c, h, w)
         };
-        let i = 3 * (r * w + c);
-        Vec3::new(data[i], data[i + 1], data[i + 2])
+        r * w + c
     };
-    let top = px(y0, x0) * (1.0 - fx) + px(y0, x0 + 1) * fx;
-    let bottom = px(y0 + 1, x0) * (1.0 - fx) + px(y0 + 1, x0 + 1) * fx;
-    top * (1.0 - fy) + bottom * fy
+    [
+        (at(y0, x0), (1.0 - fy) * (1.0 - fx)),
+        (at(y0, x0 + 1), (1.0 - fy) * fx),
+        (at(y0 + 1, x0), fy * (1.0 - fx)),
+        (at(y0 + 1, x0 + 1), fy * fx),
+    ]
 }
 
 #[cfg(test)]
