@@ -136,16 +136,25 @@ fn infer_writes_in_the_top_frame_or_the_rig_frame() {
     for frame in ["top", "rig"] {
         let ply = dir.path().join(format!("{frame}.ply"));
         let depth = dir.path().join(format!("{frame}.npy"));
-        let err = ok(&sd360(&[
+        ok(&sd360(&[
             "infer".as_ref(), t.as_os_str(), b.as_os_str(), "--rig".as_ref(), rig.as_os_str(), "--frame".as_ref(),
             frame.as_ref(), "--ply".as_ref(), ply.as_os_str(), "-o".as_ref(), depth.as_os_str(),
         ]));
-        let _ = err;
         let head = std::fs::read(&ply).unwrap();
         let head = String::from_utf8_lossy(&head[..200]);
         let want = if frame == "top" { "top camera frame" } else { "rig frame" };
         assert!(head.contains(want), "{head}");
     }
+    // Directory mode through the rig gives the single pair's depth.
+    let out = dir.path().join("out");
+    let (up, down) = (renders().join("mis/test/image_up"), renders().join("mis/test/image_down"));
+    ok(&sd360(&[
+        "infer".as_ref(), "--top-dir".as_ref(), up.as_os_str(), "--bottom-dir".as_ref(), down.as_os_str(),
+        "--out-dir".as_ref(), out.as_os_str(), "--outputs".as_ref(), "depth".as_ref(), "--format".as_ref(),
+        "npy".as_ref(), "--rig".as_ref(), rig.as_os_str(),
+    ]));
+    let single = std::fs::read(dir.path().join("top.npy")).unwrap();
+    assert_eq!(std::fs::read(out.join("0.depth.npy")).unwrap(), single);
 }
 
 #[test]

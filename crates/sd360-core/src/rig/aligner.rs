@@ -49,3 +49,40 @@ impl Aligner {
         Estimate { disparity: back(&e.disparity), depth: back(&e.depth), confidence: e.confidence.as_ref().map(back) }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Equirect;
+    use crate::rig::from_euler_zyx;
+    use glam::{DMat3, DVec3};
+
+    #[test]
+    fn outputs_come_back_in_the_top_cameras_frame() {
+        let (h, w) = (64, 128);
+        let eq = Equirect::new(h, w);
+        let top_to_rig = from_euler_zyx(0.3, 0.05, -0.04);
+        let mut al = Aligner::new(Rig { bottom_to_top: DMat3::IDENTITY, top_to_rig, baseline: None });
+        // A depth that depends on the direction in the rig frame: 2 + x + z/2 metres.
+        let f = |p: DVec3| (2.0 + p.x + 0.5 * p.z) as f32;
+        let in_rig: Vec<f32> = (0..h * w).map(|i| f(eq.ray(i / w, i % w))).collect();
+        let map = ScalarMap::new(h, w, in_rig.clone());
+        let e = Estimate { disparity: map.clone(), depth: map, confidence: None };
+        let back = al.to_top_frame(&e);
+        // Top pixel q shows the rig-frame direction top_to_rig·q; nearest neighbour is within
+        // a pixel (0.05 rad here, so within 0.08 m of this field).
+        let worst = (0..h * w)
+            .map(|i| (back.depth.data[i] - f(top_to_rig * eq.ray(i / w, i % w))).abs())
+            .fold(0.0, f32::max);
+        assert!(worst < 0.08, "worst {worst}");
+        // The images go the other way: the rig-frame top image at p is the input at top_to_rigᵀ·p.
+        let top = ColorImage { height: h, width: w, data: (0..h * w).flat_map(|i| [in_rig[i] / 4.0; 3]).collect() };
+        let (t, _) = al.align(&top, &top);
+        let g = |p: DVec3| f(top_to_rig.transpose() * p) / 4.0;
+        let worst = (h / 8..h - h / 8)
+            .flat_map(|r| (0..w).map(move |c| (r, c)))
+            .map(|(r, c)| (t.pixel(r, c)[0] - g(eq.ray(r, c))).abs())
+            .fold(0.0, f32::max);
+        assert!(worst < 0.01, "worst {worst}");
+    }
+}
