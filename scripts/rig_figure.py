@@ -54,15 +54,17 @@ def panel(x0: float, title: str, rows: list[dict], method: str) -> list[str]:
     pts_raw = [(r["tilt"], r[f"{method}_raw"][1]) for r in rows if f"{method}_raw" in r]
     pts_rig = [(r["tilt"], r[f"{method}_rig"][1]) for r in rows if f"{method}_rig" in r]
     perfect = next((r[f"{method}_raw"][1] for r in rows if r["tilt"] == 0 and f"{method}_raw" in r), None)
-    ymax = max([y for _, y in pts_raw + pts_rig] + [0.1]) * 1.1
+    top = max([y for _, y in pts_raw + pts_rig] + [0.1])
+    step = next(s for s in (0.05, 0.1, 0.2, 0.25, 0.5, 1.0, 2.0, 5.0) if top / s <= 6)
+    ymax = step * math.ceil(top / step)
     xmax = max([x for x, _ in pts_raw] + [1.0])
     sx = lambda x: x0 + ML + (W - ML - MR) * x / xmax
     sy = lambda y: MT + (H - MT - MB) * (1 - y / ymax)
     out = [f'<text x="{x0 + W / 2}" y="18" text-anchor="middle" font-size="13">{title}</text>']
     out.append(f'<line x1="{sx(0)}" y1="{sy(0)}" x2="{sx(xmax)}" y2="{sy(0)}" stroke="#000"/>')
     out.append(f'<line x1="{sx(0)}" y1="{sy(0)}" x2="{sx(0)}" y2="{sy(ymax)}" stroke="#000"/>')
-    for i in range(6):
-        y = ymax * i / 5
+    for i in range(round(ymax / step) + 1):
+        y = step * i
         out.append(f'<text x="{sx(0) - 4}" y="{sy(y) + 4}" text-anchor="end" font-size="10">{y:.2f}</text>')
     for x in sorted({x for x, _ in pts_raw}):
         out.append(f'<text x="{sx(x)}" y="{sy(0) + 14}" text-anchor="middle" font-size="10">{x:g}</text>')
