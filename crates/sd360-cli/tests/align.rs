@@ -180,6 +180,13 @@ fn bad_pairs_are_refused_with_the_reason() {
         "align".as_ref(), image("mis", "image_up", 0).as_os_str(), mirrored.as_os_str(), "-o".as_ref(), out.as_os_str(),
     ]));
     assert!(e.contains("mirrored"), "{e}");
+    // Vertical stripes: the columns agree, but nothing fixes a tilt (no corners at all).
+    let (h, w) = (128usize, 256usize);
+    let stripes: Vec<u8> = (0..h * w).flat_map(|i| [if (i % w) % 16 < 8 { 40u8 } else { 220 }; 3]).collect();
+    let flat = dir.path().join("stripes.png");
+    write_rgb8_png(&flat, w, h, &stripes).unwrap();
+    let e = fails(&sd360(&["align".as_ref(), flat.as_os_str(), flat.as_os_str(), "-o".as_ref(), out.as_os_str()]));
+    assert!(e.contains("too few matches"), "{e}");
     // An odd number of files, and the wrong output type.
     let e = fails(&sd360(&[
         "align".as_ref(), image("mis", "image_up", 0).as_os_str(), image("mis", "image_down", 0).as_os_str(),
