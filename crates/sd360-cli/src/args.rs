@@ -144,6 +144,10 @@ pub struct RunArgs {
     /// the trainer has no such mode).
     #[arg(long)]
     pub no_wrap: bool,
+    /// Largest input image, pixels (larger ones are refused before decoding, with what they
+    /// would take).
+    #[arg(long, default_value_t = sd360_core::io::limits::DEFAULT_MAX_PIXELS, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_pixels: u64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -322,6 +326,9 @@ pub struct AlignArgs {
     /// CPU threads (0 = one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,
+    /// Largest input image, pixels.
+    #[arg(long, default_value_t = sd360_core::io::limits::DEFAULT_MAX_PIXELS, value_parser = clap::value_parser!(u64).range(1..))]
+    pub max_pixels: u64,
 }
 
 #[derive(Debug, Args)]

@@ -30,6 +30,7 @@ fn pair_paths(a: &AlignArgs) -> Result<Vec<(PathBuf, PathBuf)>> {
 }
 
 pub fn align(a: &AlignArgs) -> Result<()> {
+    sd360_core::io::limits::set_max_pixels(a.max_pixels);
     if !super::has_extension(&a.output, "json") {
         bail!("{}: a rig is written as .json", a.output.display());
     }

@@ -17,6 +17,7 @@ const FEW_IMAGES: usize = 20;
 
 pub fn eval(a: &EvalArgs) -> Result<()> {
     check_args(a)?;
+    sd360_core::io::limits::set_max_pixels(a.run.max_pixels);
     let mut dataset = Dataset::open(&a.data, a.split.as_deref())?;
     if let Some(n) = a.limit {
         dataset.truncate(n);

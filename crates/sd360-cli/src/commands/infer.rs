@@ -53,6 +53,7 @@ impl Targets {
 }
 
 pub fn infer(a: &InferArgs) -> Result<()> {
+    sd360_core::io::limits::set_max_pixels(a.run.max_pixels);
     if let Some(b) = a.run.baseline {
         if !(b.is_finite() && b > 0.0) {
             bail!("--baseline must be a positive number of metres, got {b}");
@@ -71,6 +72,8 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     }
     if a.top_dir.is_none() {
         single.check()?;
+        // The inputs' headers before the model is loaded: a bad file fails in milliseconds.
+        color::probe_pair(a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap())?;
     }
     let mut aligner = match &a.rig {
         Some(path) => {

@@ -229,14 +229,7 @@ impl Sample {
 }
 
 fn image_size(path: &Path) -> Result<(usize, usize)> {
-    let decode = |message: String| Error::Decode { path: path.to_owned(), message };
-    let (w, h) = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .into_dimensions()
-        .map_err(|e| decode(e.to_string()))?;
-    Ok((h as usize, w as usize))
+    color::probe_size(path)
 }
 
 /// A ground-truth disparity file: float32 or float64 `H x W`, or `H x W x C` of which channel 0 is

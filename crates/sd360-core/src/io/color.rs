@@ -50,11 +50,18 @@ pub fn read_color(path: &Path) -> Result<ColorImage> {
         path: path.to_owned(),
         message: e.to_string(),
     };
-    let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes))
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .into_decoder()
-        .map_err(decode_error)?;
+        .map_err(|e| Error::io(path, e))?;
+    if reader.format() == Some(image::ImageFormat::Jpeg) && !super::limits::jpeg_is_complete(&bytes) {
+        return Err(Error::Decode {
+            path: path.to_owned(),
+            message: "truncated: the file ends before the JPEG's end-of-image marker".into(),
+        });
+    }
+    let mut decoder = reader.into_decoder().map_err(decode_error)?;
+    let (w, h) = decoder.dimensions();
+    super::limits::check_pixels(path, w as u64, h as u64)?;
     // A camera mounted upside down or a mirrored export says so in EXIF; viewers show the image
     // turned accordingly, and so do we.
     let orientation = decoder.orientation().map_err(decode_error)?;
@@ -66,6 +73,46 @@ pub fn read_color(path: &Path) -> Result<ColorImage> {
         width: rgb.width() as usize,
         data: rgb.into_raw(),
     })
+}
+
+/// The `(height, width)` an image will have once read (EXIF orientation applied), from its header
+/// alone, within the pixel limit: what can be checked before any long work starts.
+pub fn probe_size(path: &Path) -> Result<(usize, usize)> {
+    use image::ImageDecoder;
+    let decode = |e: image::ImageError| Error::Decode { path: path.to_owned(), message: e.to_string() };
+    let mut decoder = image::ImageReader::open(path)
+        .map_err(|e| Error::io(path, e))?
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?
+        .into_decoder()
+        .map_err(decode)?;
+    let (w, h) = decoder.dimensions();
+    super::limits::check_pixels(path, w as u64, h as u64)?;
+    let turned = matches!(
+        decoder.orientation().map_err(decode)?,
+        image::metadata::Orientation::Rotate90
+            | image::metadata::Orientation::Rotate270
+            | image::metadata::Orientation::Rotate90FlipH
+            | image::metadata::Orientation::Rotate270FlipH
+    );
+    Ok(if turned { (w as usize, h as usize) } else { (h as usize, w as usize) })
+}
+
+/// Checks a pair's headers (kinds, sizes, 2:1, the pixel limit) without decoding it.
+pub fn probe_pair(top: &Path, bottom: &Path) -> Result<(usize, usize)> {
+    for p in [top, bottom] {
+        let ext = extension(p);
+        if !matches!(ext.as_str(), "png" | "jpg" | "jpeg") {
+            return Err(Error::UnsupportedFormat { path: p.to_owned(), extension: ext, expected: ".png, .jpg, .jpeg" });
+        }
+    }
+    let (th, tw) = probe_size(top)?;
+    if tw != 2 * th || th == 0 {
+        return Err(Error::Aspect { path: top.to_owned(), width: tw, height: th });
+    }
+    let b = probe_size(bottom)?;
+    check_same_size(top, (th, tw), bottom, b)?;
+    Ok((th, tw))
 }
 
 /// Fails unless the image is twice as wide as high.
@@ -122,6 +169,20 @@ pub fn write_rgb8_png(path: &Path, width: usize, height: usize, rgb: &[u8]) -> R
 mod tests {
     use super::*;
     use image::{ImageBuffer, Luma, Rgb, Rgba};
+
+    #[test]
+    fn truncated_and_oversized_images_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let rgb = vec![90u8; 64 * 32 * 3];
+        let mut jpeg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new(&mut jpeg).encode(&rgb, 64, 32, image::ExtendedColorType::Rgb8).unwrap();
+        let path = dir.path().join("half.jpg");
+        std::fs::write(&path, &jpeg[..jpeg.len() / 2]).unwrap();
+        let e = read_color(&path).unwrap_err().to_string();
+        assert!(e.contains("half.jpg") && e.contains("truncated"), "{e}");
+        std::fs::write(&path, &jpeg).unwrap();
+        assert!(read_color(&path).is_ok());
+    }
 
     #[test]
     fn exif_orientation_is_applied() {

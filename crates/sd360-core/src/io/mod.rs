@@ -2,6 +2,7 @@
 //! [`write_atomic`], so a failure never leaves a truncated file behind.
 
 pub mod color;
+pub mod limits;
 pub mod maps;
 pub mod ply;
 pub mod preview;
