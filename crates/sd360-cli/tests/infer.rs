@@ -147,6 +147,60 @@ fn directory_mode_reports_bad_pairs_and_continues() {
 }
 
 #[test]
+fn outputs_never_overwrite_an_input_or_each_other() {
+    let dir = tempfile::tempdir().unwrap();
+    let (top, bottom) = (dir.path().join("top.png"), dir.path().join("bottom.png"));
+    std::fs::copy(repo("tests/fixtures/top.png"), &top).unwrap();
+    std::fs::copy(repo("tests/fixtures/bottom.png"), &bottom).unwrap();
+    let before = std::fs::read(&top).unwrap();
+    let model = repo("tests/fixtures/tiny.onnx");
+    // The same file through another spelling of its folder.
+    let sneaky = dir.path().join(".").join("top.png");
+    let o = sd360(&[p("infer"), &top, &bottom, p("--model"), &model, p("--preview"), &sneaky]);
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("overwrite the input"), "{e}");
+    assert_eq!(std::fs::read(&top).unwrap(), before);
+    let d = dir.path().join("d.png");
+    let o = sd360(&[p("infer"), &top, &bottom, p("--model"), &model, p("-o"), &d, p("--disparity"), &d]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("two outputs on one path"));
+    assert!(!d.exists());
+}
+
+#[test]
+fn directory_mode_refuses_two_images_with_one_stem_and_reports_lone_bottoms() {
+    let dir = tempfile::tempdir().unwrap();
+    let (up, down, out) = (dir.path().join("up"), dir.path().join("down"), dir.path().join("out"));
+    std::fs::create_dir_all(&up).unwrap();
+    std::fs::create_dir_all(&down).unwrap();
+    std::fs::copy(repo("tests/fixtures/top.png"), up.join("a.png")).unwrap();
+    std::fs::copy(repo("tests/fixtures/bottom.png"), down.join("a.png")).unwrap();
+    std::fs::copy(repo("tests/fixtures/bottom.png"), down.join("lonely.png")).unwrap();
+    let run = |up: &Path| {
+        sd360(&[
+            p("infer"), p("--top-dir"), up, p("--bottom-dir"), &down, p("--out-dir"), &out, p("--model"),
+            &repo("tests/fixtures/tiny.onnx"), p("--outputs"), p("depth"), p("--format"), p("npy"),
+        ])
+    };
+    let o = run(&up);
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(e.contains("lonely.png") && e.contains("without a top image"), "{e}");
+    // a.png and a.jpg would both write a.depth.npy.
+    let img = sd360_core::io::color::read_color(&repo("tests/fixtures/top.png")).unwrap();
+    let mut jpeg = Vec::new();
+    image::codecs::jpeg::JpegEncoder::new(&mut jpeg)
+        .encode(&img.to_rgb8(), img.width as u32, img.height as u32, image::ExtendedColorType::Rgb8)
+        .unwrap();
+    std::fs::write(up.join("a.jpg"), jpeg).unwrap();
+    let o = run(&up);
+    assert_eq!(o.status.code(), Some(1));
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(e.contains("a.jpg") && e.contains("a.png") && e.contains("same outputs"), "{e}");
+}
+
+#[test]
 fn default_model_on_the_example_pair() {
     // The main job of the README: the built-in model, the shipped example pair (a synthetic room
     // from the test seed, never trained on), all outputs.

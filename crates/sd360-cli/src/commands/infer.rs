@@ -23,7 +23,36 @@ struct Targets {
     confidence: Option<PathBuf>,
 }
 
+/// Where a path points once written: its folder resolved (links, `..`), its own name kept.
+fn resolved(path: &Path) -> PathBuf {
+    let name = path.file_name().map(PathBuf::from).unwrap_or_default();
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    std::fs::canonicalize(dir).map_or_else(|_| path.to_owned(), |d| d.join(name))
+}
+
 impl Targets {
+    fn paths(&self) -> Vec<&PathBuf> {
+        [&self.depth, &self.disparity, &self.preview, &self.ply, &self.confidence].into_iter().flatten().collect()
+    }
+
+    /// No output may overwrite an input or another output.
+    fn check_distinct(&self, inputs: &[&Path]) -> Result<()> {
+        let outs = self.paths();
+        for (i, o) in outs.iter().enumerate() {
+            let r = resolved(o);
+            if let Some(input) = inputs.iter().find(|p| resolved(p) == r) {
+                bail!("{}: this output would overwrite the input {}", o.display(), input.display());
+            }
+            if let Some(other) = outs[..i].iter().find(|p| resolved(p) == r) {
+                bail!("{}: two outputs on one path ({} too)", o.display(), other.display());
+            }
+        }
+        Ok(())
+    }
+
     fn check(&self) -> Result<()> {
         if let Some(p) = &self.depth {
             maps::check_map_path(p)?;
@@ -72,6 +101,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
     }
     if a.top_dir.is_none() {
         single.check()?;
+        single.check_distinct(&[a.top.as_deref().unwrap(), a.bottom.as_deref().unwrap()])?;
         // The inputs' headers before the model is loaded: a bad file fails in milliseconds.
         color::probe_pair(a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap())?;
     }
@@ -187,6 +217,39 @@ pub(super) fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(tops)
 }
 
+/// Outputs are named by stem, so two top images with one stem would overwrite each other's: an
+/// error naming both. Bottom images without a top one are reported (they are not used).
+fn check_pair_names(tops: &[PathBuf], bottom_dir: &Path) -> Result<()> {
+    let mut by_stem: std::collections::BTreeMap<String, &PathBuf> = Default::default();
+    for t in tops {
+        let stem = t.file_stem().expect("listed file has a stem").to_string_lossy().into_owned();
+        if let Some(other) = by_stem.insert(stem.clone(), t) {
+            bail!(
+                "{} and {}: two top images with the stem {stem:?} would write the same outputs; rename one",
+                other.display(),
+                t.display()
+            );
+        }
+    }
+    let names: std::collections::BTreeSet<_> = tops.iter().filter_map(|t| t.file_name()).collect();
+    let orphans: Vec<String> = list_images(bottom_dir)
+        .unwrap_or_default()
+        .iter()
+        .filter(|b| b.file_name().is_some_and(|n| !names.contains(n)))
+        .map(|b| b.display().to_string())
+        .collect();
+    if !orphans.is_empty() {
+        let shown: Vec<&str> = orphans.iter().take(5).map(String::as_str).collect();
+        let more = if orphans.len() > 5 { format!(" and {} more", orphans.len() - 5) } else { String::new() };
+        eprintln!(
+            "sd360: warning: {} bottom image(s) without a top image of the same name, not used: {}{more}",
+            orphans.len(),
+            shown.join(", ")
+        );
+    }
+    Ok(())
+}
+
 fn directory(
     ctx: &Shared,
     estimator: &mut Estimator,
@@ -197,6 +260,7 @@ fn directory(
 ) -> Result<()> {
     let a = ctx.a;
     let tops = list_images(top_dir)?;
+    check_pair_names(&tops, bottom_dir)?;
     std::fs::create_dir_all(out_dir).with_context(|| format!("{}: cannot create", out_dir.display()))?;
     let ext = a.format.extension();
     let bar = ProgressBar::new(tops.len() as u64).with_style(
