@@ -132,13 +132,13 @@ pub struct RunArgs {
     #[arg(long)]
     pub model: Option<PathBuf>,
     /// Camera baseline in metres, for depth (default: the model's).
-    #[arg(long)]
+    #[arg(long, value_parser = baseline)]
     pub baseline: Option<f64>,
     /// Where the network runs: auto = our GPU kernels on a hardware GPU, else the CPU.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
     /// CPU threads (0 = one per core).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = threads)]
     pub threads: usize,
     /// Do not wrap the image around at its left/right edges (repeat the border columns instead;
     /// the trainer has no such mode).
@@ -235,10 +235,10 @@ pub struct InferArgs {
     #[arg(long, value_enum, default_value_t = FrameArg::Top, requires = "rig")]
     pub frame: FrameArg,
     /// Points farther than this are left out of point clouds, metres.
-    #[arg(long, default_value_t = 50.0)]
+    #[arg(long, default_value_t = 50.0, value_parser = positive_metres)]
     pub max_range: f32,
     /// Fraction of rows left out of point clouds at each pole.
-    #[arg(long, default_value_t = 0.05)]
+    #[arg(long, default_value_t = 0.05, value_parser = pole_fraction)]
     pub pole_crop: f32,
 }
 
@@ -309,7 +309,7 @@ pub struct AlignArgs {
     pub output: PathBuf,
     /// Distance between the camera centres, metres, recorded in the rig file (images alone cannot
     /// tell it; `sd360 infer --rig` then uses it).
-    #[arg(long)]
+    #[arg(long, value_parser = baseline)]
     pub baseline: Option<f64>,
     /// Level the top camera by the XMP pose tags of the top images (GPano:PosePitchDegrees and
     /// PoseRollDegrees, written by Ricoh Theta and others), the bar taken as plumb: the rig frame's
@@ -324,7 +324,7 @@ pub struct AlignArgs {
     #[arg(long, default_value_t = 1024)]
     pub max_rows: usize,
     /// CPU threads (0 = one per core).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = threads)]
     pub threads: usize,
     /// Largest input image, pixels.
     #[arg(long, default_value_t = sd360_core::io::limits::DEFAULT_MAX_PIXELS, value_parser = clap::value_parser!(u64).range(1..))]
@@ -339,7 +339,7 @@ pub struct DepthArgs {
     #[arg(short, long)]
     pub output: PathBuf,
     /// Distance between the two cameras, metres.
-    #[arg(long, default_value_t = sd360_core::DEFAULT_BASELINE)]
+    #[arg(long, default_value_t = sd360_core::DEFAULT_BASELINE, value_parser = baseline)]
     pub baseline: f64,
     /// Also write a colour-mapped preview PNG (near = warm).
     #[arg(long)]
@@ -363,10 +363,10 @@ pub struct PointcloudArgs {
     #[arg(long, default_value_t = 0.0)]
     pub min_range: f32,
     /// Drop points farther than this, metres.
-    #[arg(long)]
+    #[arg(long, value_parser = positive_metres)]
     pub max_range: Option<f32>,
     /// Fraction of rows dropped at each pole, where depth is ill-conditioned (e.g. 0.05).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = pole_fraction)]
     pub pole_crop: f32,
 }
 
@@ -424,7 +424,7 @@ pub struct BenchArgs {
     #[arg(long, value_delimiter = ',')]
     pub backends: Option<Vec<BenchBackend>>,
     /// CPU threads for every engine (0 = each engine's default; ours: one per core).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = threads)]
     pub threads: usize,
     /// Python interpreter with python-export's requirements (default: the repository's
     /// .venv/bin/python if it exists, else python3).
@@ -460,8 +460,44 @@ pub struct BenchWorkerArgs {
     pub runs: usize,
     #[arg(long, default_value_t = 1)]
     pub warmup: usize,
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = 0, value_parser = threads)]
     pub threads: usize,
     #[arg(long)]
     pub profile: bool,
+}
+
+/// `--threads`: 0 (one per core) up to four per core; more only thrash (1000 took 85 s for 0.3 s of work).
+fn threads(s: &str) -> Result<usize, String> {
+    let n: usize = s.parse().map_err(|_| format!("{s:?} is not a whole number"))?;
+    let cores = std::thread::available_parallelism().map_or(1, |c| c.get());
+    if n > 4 * cores {
+        return Err(format!("{n} threads on {cores} cores; at most {} (0 = one per core)", 4 * cores));
+    }
+    Ok(n)
+}
+
+/// A camera baseline: positive and finite, at most 100 m.
+fn baseline(s: &str) -> Result<f64, String> {
+    let b: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(b.is_finite() && b > 0.0 && b <= 100.0) {
+        return Err(format!("{s} m: a baseline must be above 0 and at most 100 metres"));
+    }
+    Ok(b)
+}
+
+fn positive_metres(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(v.is_finite() && v > 0.0) {
+        return Err(format!("{s}: must be a positive number of metres"));
+    }
+    Ok(v)
+}
+
+/// A fraction of the rows at each pole: in [0, 0.5).
+fn pole_fraction(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if !(0.0..0.5).contains(&v) {
+        return Err(format!("{s}: a fraction of the rows at each pole must be at least 0 and below 0.5"));
+    }
+    Ok(v)
 }

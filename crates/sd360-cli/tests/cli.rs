@@ -126,3 +126,21 @@ fn synth_renders_photographic_pairs_from_a_folder_and_refuses_one_without_images
     let o = sd360(&["synth", "--out", o_s, "--count", "1", "--pictures", t_s]);
     assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
 }
+
+#[test]
+fn numeric_flags_out_of_range_are_refused_before_any_work() {
+    for (args, needle) in [
+        (vec!["infer", "t.png", "b.png", "-o", "d.exr", "--threads", "100000"], "threads on"),
+        (vec!["infer", "t.png", "b.png", "-o", "d.exr", "--pole-crop", "NaN"], "fraction of the rows"),
+        (vec!["infer", "t.png", "b.png", "-o", "d.exr", "--pole-crop=-0.1"], "fraction of the rows"),
+        (vec!["infer", "t.png", "b.png", "-o", "d.exr", "--baseline", "1e300"], "at most 100 metres"),
+        (vec!["infer", "t.png", "b.png", "-o", "d.exr", "--max-range", "0"], "positive number of metres"),
+        (vec!["depth", "d.npy", "-o", "x.exr", "--baseline=-1"], "baseline must be above 0"),
+        (vec!["pointcloud", "d.npy", "-o", "x.ply", "--pole-crop", "1"], "fraction of the rows"),
+    ] {
+        let o = sd360(&args);
+        assert!(!o.status.success(), "{args:?} was accepted");
+        let e = stderr(&o);
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}
