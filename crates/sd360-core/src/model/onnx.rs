@@ -36,7 +36,36 @@ impl Model {
             .filter_map(|p| Some((p.key.clone()?, p.value.clone().unwrap_or_default())))
             .collect();
         let info = ModelInfo::from_properties(source, &props)?;
-        Ok(Self { source: source.to_owned(), info, proto, bytes: bytes.into() })
+        let model = Self { source: source.to_owned(), info, proto, bytes: bytes.into() };
+        model.check_finite()?;
+        Ok(model)
+    }
+
+    /// Refuses weights with NaN or infinities (a diverged training run): every backend would turn
+    /// them into plausible-looking finite depth after the clamps of post-processing.
+    fn check_finite(&self) -> Result<()> {
+        for t in &self.graph().initializer {
+            if t.data_type.unwrap_or(0) != proto::DATA_TYPE_FLOAT {
+                continue;
+            }
+            let bad = match &t.raw_data {
+                Some(raw) if !raw.is_empty() => raw
+                    .chunks_exact(4)
+                    .filter(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
+                    .count(),
+                _ => t.float_data.iter().filter(|v| !v.is_finite()).count(),
+            };
+            if bad > 0 {
+                return Err(Error::data(
+                    &self.source,
+                    format!(
+                        "weight {} holds {bad} NaN or infinite values: the model is broken (a diverged training run?)",
+                        t.name.as_deref().unwrap_or("(unnamed)")
+                    ),
+                ));
+            }
+        }
+        Ok(())
     }
 
     pub fn graph(&self) -> &GraphProto {
@@ -46,5 +75,30 @@ impl Model {
     /// The weights of the graph, BatchNorms folded into their convolutions on request.
     pub fn weights(&self) -> Weights<'_> {
         Weights::new(&self.source, self.graph())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost::Message;
+
+    #[test]
+    fn weights_with_nan_are_refused_naming_the_tensor() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/fixtures/tiny.onnx");
+        let bytes = std::fs::read(&path).unwrap();
+        assert!(Model::from_bytes(&path, &bytes).is_ok());
+        let mut proto = proto::decode(&bytes).unwrap();
+        let graph = proto.graph.as_mut().unwrap();
+        let t = graph
+            .initializer
+            .iter_mut()
+            .find(|t| t.data_type == Some(proto::DATA_TYPE_FLOAT) && t.raw_data.as_ref().is_some_and(|r| r.len() >= 8))
+            .expect("a float initializer");
+        let name = t.name.clone().unwrap();
+        t.raw_data.as_mut().unwrap()[4..8].copy_from_slice(&f32::NAN.to_le_bytes());
+        let broken = proto.encode_to_vec();
+        let e = Model::from_bytes(Path::new("broken.onnx"), &broken).unwrap_err().to_string();
+        assert!(e.contains("broken.onnx") && e.contains(&name) && e.contains("1 NaN"), "{e}");
     }
 }
