@@ -34,6 +34,7 @@ pub fn align(a: &AlignArgs) -> Result<()> {
     if !super::has_extension(&a.output, "json") {
         bail!("{}: a rig is written as .json", a.output.display());
     }
+    sd360_core::io::check_writable(&a.output)?;
     if let Some(b) = a.baseline {
         if !(b.is_finite() && b > 0.0) {
             bail!("--baseline must be a positive number of metres, got {b}");

@@ -9,7 +9,6 @@ use sd360_core::eval::{self, Dataset, Metrics};
 use sd360_core::rig::{aligner::Aligner, Rig};
 use sd360_core::pipeline::Estimator;
 use sd360_core::preprocess::Padding;
-use std::path::Path;
 use std::time::Instant;
 
 /// Per-image lines are printed without --per-image up to this many images.
@@ -107,10 +106,7 @@ fn check_args(a: &EvalArgs) -> Result<()> {
             if !has_extension(p, ext) {
                 bail!("{}: expected a .{ext} file", p.display());
             }
-            let dir = p.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
-            if !dir.is_dir() {
-                bail!("{}: output directory {} does not exist", p.display(), dir.display());
-            }
+            sd360_core::io::check_writable(p)?;
         }
     }
     Ok(())

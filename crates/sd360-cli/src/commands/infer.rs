@@ -69,6 +69,9 @@ impl Targets {
         if let Some(p) = &self.confidence {
             maps::check_map_path(p)?;
         }
+        for p in self.paths() {
+            sd360_core::io::check_writable(p)?;
+        }
         if self.depth.is_none()
             && self.disparity.is_none()
             && self.preview.is_none()
@@ -262,6 +265,7 @@ fn directory(
     let tops = list_images(top_dir)?;
     check_pair_names(&tops, bottom_dir)?;
     std::fs::create_dir_all(out_dir).with_context(|| format!("{}: cannot create", out_dir.display()))?;
+    sd360_core::io::check_writable(&out_dir.join("outputs"))?;
     let ext = a.format.extension();
     let bar = ProgressBar::new(tops.len() as u64).with_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}")

@@ -23,6 +23,30 @@ pub fn write_atomic(
     })
 }
 
+/// Whether a file could be written at `path` now: its folder exists and takes a new file (tried
+/// with a temporary file, removed at once). For checking every output before long work starts.
+pub fn check_writable(path: &Path) -> Result<()> {
+    let dir = match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    };
+    let fail = |message: String| Error::Io {
+        path: path.to_owned(),
+        source: std::io::Error::new(std::io::ErrorKind::PermissionDenied, message),
+    };
+    if !dir.is_dir() {
+        return Err(fail(format!("output directory {} does not exist", dir.display())));
+    }
+    if path.is_dir() {
+        return Err(fail("is a directory".into()));
+    }
+    tempfile::Builder::new()
+        .prefix(".sd360-write-check.")
+        .tempfile_in(dir)
+        .map(drop)
+        .map_err(|e| fail(format!("cannot write into {}: {e}", dir.display())))
+}
+
 /// Like [`write_atomic`] for encoders that need to seek (OpenEXR).
 pub(crate) fn write_atomic_seek(
     path: &Path,
@@ -100,6 +124,17 @@ mod tests {
         write_atomic(&path, |w| w.write_all(b"x")).unwrap();
         let mode = std::fs::metadata(&path).unwrap().permissions().mode();
         assert_ne!(mode & 0o044, 0, "mode {mode:o}: group/other cannot read");
+    }
+
+    #[test]
+    fn writability_is_checked_before_any_work() {
+        let dir = tempfile::tempdir().unwrap();
+        assert!(check_writable(&dir.path().join("out.exr")).is_ok());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the probe file stays behind");
+        let e = check_writable(&dir.path().join("missing/out.exr")).unwrap_err().to_string();
+        assert!(e.contains("out.exr") && e.contains("does not exist"), "{e}");
+        let e = check_writable(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("is a directory"), "{e}");
     }
 
     #[test]
