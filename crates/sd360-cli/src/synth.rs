@@ -50,8 +50,9 @@ pub struct SynthArgs {
     /// Dataset folder; the split's pairs go into <OUT>/<SPLIT>/.
     #[arg(long)]
     pub out: PathBuf,
-    /// Number of pairs in the split (pairs 0..N; existing complete ones are kept).
-    #[arg(long)]
+    /// Number of pairs in the split (pairs 0..N; existing complete ones are kept), at most
+    /// 10,000,000.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
     pub count: u64,
     /// Which split; each has its own scenes for the same seed.
     #[arg(long, value_enum, default_value_t = SplitArg::Train)]

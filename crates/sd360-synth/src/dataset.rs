@@ -58,9 +58,37 @@ impl PairPaths {
         v
     }
 
-    pub fn complete(&self) -> bool {
-        self.all().iter().all(|p| p.is_file())
+    /// Whether every file of the pair is there and whole for an `h x w` pair: PNGs end with
+    /// their IEND chunk, `.npy` files hold exactly `h x w` float32 after their header. A file cut
+    /// short (a full disk, a copy interrupted) is rendered again instead of counted as done.
+    pub fn complete(&self, h: usize, w: usize) -> bool {
+        self.all().iter().all(|p| match p.extension().and_then(|e| e.to_str()) {
+            Some("npy") => npy_is_whole(p, h * w * 4),
+            _ => png_is_whole(p),
+        })
     }
+}
+
+fn png_is_whole(path: &Path) -> bool {
+    use std::io::{Read, Seek, SeekFrom};
+    let Ok(mut f) = std::fs::File::open(path) else { return false };
+    let mut tail = [0u8; 12];
+    f.seek(SeekFrom::End(-12)).is_ok() && f.read_exact(&mut tail).is_ok() && &tail[4..8] == b"IEND"
+}
+
+fn npy_is_whole(path: &Path, data_bytes: usize) -> bool {
+    use std::io::Read;
+    let Ok(mut f) = std::fs::File::open(path) else { return false };
+    let mut head = [0u8; 12];
+    if f.read_exact(&mut head).is_err() || &head[..6] != b"\x93NUMPY" {
+        return false;
+    }
+    // Version 1 has a 2-byte header length, versions 2 and 3 a 4-byte one.
+    let (prefix, header) = match head[6] {
+        1 => (10, u16::from_le_bytes([head[8], head[9]]) as usize),
+        _ => (12, u32::from_le_bytes([head[8], head[9], head[10], head[11]]) as usize),
+    };
+    f.metadata().is_ok_and(|m| m.len() as usize == prefix + header + data_bytes)
 }
 
 /// What happened to one pair; passed to the progress callback as each pair finishes.
@@ -263,7 +291,7 @@ pub fn render_dataset(
             if photographic {
                 paths = paths.with_mask(&split_dir, n);
             }
-            let status = if paths.complete() {
+            let status = if paths.complete(cfg.height, cfg.width()) {
                 PairStatus::Skipped(n)
             } else {
                 write_pair(&paths, &render_pair(cfg, n))?;

@@ -135,10 +135,21 @@ fn resuming_skips_complete_pairs_and_growing_keeps_old_ones() {
             assert_eq!(after.get(name), Some(bytes), "{name} changed");
         }
     }
-    assert!(PairPaths::new(&split, 2).complete());
+    assert!(PairPaths::new(&split, 2).complete(cfg.height, cfg.width()));
     let meta: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(split.join("meta.json")).unwrap()).unwrap();
     assert_eq!(meta["count"], 3);
+
+    // Files cut short or emptied (a full disk, an interrupted copy) are not a done pair.
+    let (png, npy) = (PairPaths::new(&split, 0).image_down, PairPaths::new(&split, 2).depth_up);
+    let whole_png = std::fs::read(&png).unwrap();
+    std::fs::write(&png, &whole_png[..whole_png.len() / 2]).unwrap();
+    std::fs::write(&npy, b"").unwrap();
+    assert!(!PairPaths::new(&split, 0).complete(cfg.height, cfg.width()));
+    assert!(!PairPaths::new(&split, 2).complete(cfg.height, cfg.width()));
+    let summary = render_dataset(&cfg, dir.path(), 3, &|_| {}).unwrap();
+    assert_eq!((summary.rendered, summary.skipped), (2, 1));
+    assert_eq!(std::fs::read(&png).unwrap(), whole_png);
 
     // Rendering into the folder with other settings would mix two datasets: refused.
     let other = SynthConfig {
@@ -184,7 +195,7 @@ fn photographic_splits_record_their_textures_and_refuse_other_ones() {
     // Every pair has its mask: 255 wherever the disparity is valid (and on the sky, where it is 0).
     for n in 0..2 {
         let p = PairPaths::new(&split, n).with_mask(&split, n);
-        assert!(p.complete());
+        assert!(p.complete(cfg.height, cfg.width()));
         let mask = image::open(p.valid_up.as_ref().unwrap())
             .unwrap()
             .to_luma8();
