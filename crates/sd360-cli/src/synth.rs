@@ -166,9 +166,6 @@ impl SynthArgs {
 }
 
 pub fn run(args: &SynthArgs) -> Result<()> {
-    if args.count == 0 {
-        bail!("--count must be at least 1");
-    }
     if let Some(p) = &args.preview {
         if !p.extension().is_some_and(|e| e.eq_ignore_ascii_case("png")) {
             bail!("{}: a preview is written as .png", p.display());
