@@ -233,6 +233,17 @@ fn bad_input_is_named_in_one_line_and_leaves_no_report() {
     assert!(e.contains("disp_up/1.npy") && e.contains("not found"), "{e}");
     std::fs::copy(dataset().join("test/disp_up/1.npy"), &disp).unwrap();
 
+    // Ground truth invalid everywhere: nothing to measure is an error, not a report of NaNs.
+    let all_invalid = tempfile::tempdir().unwrap();
+    let none = copy_dataset(all_invalid.path());
+    for n in 0..3 {
+        let zero = sd360_core::ScalarMap::new(64, 128, vec![0.0; 64 * 128]);
+        sd360_core::io::maps::write_map(&none.join(format!("test/disp_up/{n}.npy")), &zero, sd360_core::MapKind::Disparity).unwrap();
+    }
+    let e = fails(&sd360(&eval_args(none.to_str().unwrap(), &m, &["--report", &r])));
+    assert!(e.contains("no pixel of the 3 images has valid ground truth"), "{e}");
+    assert!(!report.exists());
+
     // A bottom image whose header is fine but whose pixels are cut off passes the checks and
     // fails during the run, after image 0 has been scored: still no report, no temporary file.
     let bottom = data.join("test/image_down/1.png");

@@ -52,6 +52,14 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
 
     let start = Instant::now();
     let evaluation = run(a, &mut estimator, &dataset, baseline)?;
+    if evaluation.images.iter().all(|r| r.disparity_pixels == 0) {
+        bail!(
+            "{}: no pixel of the {} images has valid ground truth (disparity in [0, 68) inside the mask): \
+             nothing to measure",
+            dataset.split_dir.display(),
+            evaluation.images.len()
+        );
+    }
     let timing = evaluation.timing(start.elapsed().as_secs_f64());
     let report = Report {
         format: eval::report::REPORT_FORMAT,
