@@ -223,6 +223,10 @@ pub struct InferArgs {
     /// Map format in directory mode.
     #[arg(long, default_value = "exr")]
     pub format: MapFormat,
+    /// Directory mode: leave out pairs whose outputs are all there already (to resume a run that
+    /// was stopped).
+    #[arg(long, requires = "top_dir")]
+    pub skip_existing: bool,
 
     #[command(flatten)]
     pub run: RunArgs,

@@ -308,3 +308,51 @@ fn confidence_needs_the_matcher_and_model_flags_the_network() {
         assert!(!conf.exists());
     }
 }
+
+#[test]
+fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let (up, down, out) = (dir.path().join("up"), dir.path().join("down"), dir.path().join("out"));
+    std::fs::create_dir_all(&up).unwrap();
+    std::fs::create_dir_all(&down).unwrap();
+    let pairs = 200;
+    for n in 0..pairs {
+        std::fs::copy(repo("tests/fixtures/top.png"), up.join(format!("{n:03}.png"))).unwrap();
+        std::fs::copy(repo("tests/fixtures/bottom.png"), down.join(format!("{n:03}.png"))).unwrap();
+    }
+    let args = |extra: &[&str]| {
+        let mut v: Vec<std::ffi::OsString> = ["infer", "--top-dir"].map(Into::into).to_vec();
+        v.extend([up.clone().into_os_string(), "--bottom-dir".into(), down.clone().into_os_string()]);
+        v.extend(["--out-dir".into(), out.clone().into_os_string(), "--model".into(), repo("tests/fixtures/tiny.onnx").into_os_string()]);
+        v.extend(["--outputs", "depth,preview", "--format", "npy", "--threads", "1"].map(Into::into));
+        v.extend(extra.iter().map(Into::into));
+        v
+    };
+    let mut child = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .args(args(&[]))
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !out.join("000.preview.png").exists() {
+        assert!(start.elapsed().as_secs() < 60, "no output after a minute");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+    let o = child.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("stopped by a signal") && e.contains("--skip-existing"), "{e}");
+    // Every pair is whole or absent; no temporary file is left.
+    let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|f| f.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+    let depths = names.iter().filter(|n| n.ends_with(".depth.npy")).count();
+    let previews = names.iter().filter(|n| n.ends_with(".preview.png")).count();
+    assert_eq!(depths, previews, "a pair with only some outputs");
+    assert!(depths > 0 && depths < pairs, "{depths} of {pairs} written");
+    // Resumed, the written pairs are left alone and the rest are done.
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360")).args(args(&["--skip-existing"])).output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(e.contains(&format!("{} of {pairs} pairs written", pairs - depths)) && e.contains(&format!("({depths} already there)")), "{e}");
+}

@@ -271,9 +271,23 @@ fn directory(
         ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}")
             .expect("progress template"),
     );
+    // Ctrl-C, SIGTERM or SIGHUP: the pair in flight is finished (each output is written whole or
+    // not at all), then the run stops and says what is on disk.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second handler cannot be set in one process (tests run one command per process).
+        let _ = ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::SeqCst));
+    }
     let mut failed = 0;
+    let mut skipped = 0;
     let mut ratios = Vec::new();
+    let mut interrupted = false;
     for top in &tops {
+        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
         let name = top.file_name().expect("listed file has a name");
         let stem = top.file_stem().expect("listed file has a stem").to_string_lossy();
         let out = |kind: &str, e: &str| out_dir.join(format!("{stem}.{kind}.{e}"));
@@ -286,6 +300,11 @@ fn directory(
             confidence: wants(OutputKind::Confidence).then(|| out("confidence", ext)),
         };
         bar.set_message(stem.to_string());
+        if a.skip_existing && targets.paths().iter().all(|p| p.metadata().is_ok_and(|m| m.len() > 0)) {
+            skipped += 1;
+            bar.inc(1);
+            continue;
+        }
         let bottom = bottom_dir.join(name);
         let result = if bottom.is_file() {
             pair(ctx, estimator, aligner, top, &bottom, &targets)
@@ -305,8 +324,17 @@ fn directory(
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let done = tops.len() - failed;
-    eprintln!("sd360: {done} of {} pairs written to {}", tops.len(), out_dir.display());
+    let attempted = bar.position() as usize;
+    let done = attempted - failed - skipped;
+    let already = if skipped > 0 { format!(" ({skipped} already there)") } else { String::new() };
+    eprintln!("sd360: {done} of {} pairs written to {}{already}", tops.len(), out_dir.display());
+    if interrupted {
+        bail!(
+            "stopped by a signal after {attempted} of {} pairs (each output is whole); run again with \
+             --skip-existing to do the rest",
+            tops.len()
+        );
+    }
     if !ratios.is_empty() {
         println!("mean photometric ratio of {} pairs: {:.3}", ratios.len(), ratios.iter().sum::<f64>() / ratios.len() as f64);
     }
