@@ -113,7 +113,8 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0.5)]
     pub min_confidence: f32,
     /// A rig file (`sd360 align`): each pair is turned onto the rig's axis before depth is
-    /// estimated, and the estimate back into the top camera's frame of the ground truth.
+    /// estimated, and the estimate back into the top camera's frame of the ground truth. `auto`:
+    /// each pair aligned by the rig found in that pair alone.
     #[arg(long)]
     pub rig: Option<PathBuf>,
 }
@@ -231,7 +232,8 @@ pub struct InferArgs {
     #[command(flatten)]
     pub run: RunArgs,
     /// A rig file (`sd360 align`): both images are turned onto the rig's common axis before
-    /// depth is estimated; its baseline is used unless --baseline is given.
+    /// depth is estimated; its baseline is used unless --baseline is given. `auto`: each pair is
+    /// aligned by the rig found in that pair alone (used as it is where none is found).
     #[arg(long)]
     pub rig: Option<PathBuf>,
     /// With --rig, the frame of the outputs: the top camera's own pixels (the input's), or the

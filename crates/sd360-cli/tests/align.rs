@@ -126,6 +126,9 @@ fn depth_through_the_rig_is_as_good_as_the_perfect_rigs() {
     let aligned = disparity_mae(&renders().join("mis/test"), Some(rig_of_both_pairs()));
     assert!(raw > 2.0 * perfect, "misalignment should hurt: {raw} vs {perfect}");
     assert!(aligned < 1.1 * perfect, "aligned {aligned} vs perfect {perfect} (raw {raw})");
+    // Each pair aligned by the rig found in it alone.
+    let auto = disparity_mae(&renders().join("mis/test"), Some(Path::new("auto")));
+    assert!(auto < 1.1 * perfect, "per pair {auto} vs perfect {perfect} (raw {raw})");
 }
 
 #[test]

@@ -6,7 +6,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use sd360_core::eval::report::{DatasetSummary, Evaluation, ModelSummary, Provenance, Report, Settings};
 use sd360_core::eval::{self, Dataset, Metrics};
-use sd360_core::rig::{aligner::Aligner, Rig};
+use sd360_core::rig::{align::AlignParams, aligner::Aligner, Rig};
 use sd360_core::pipeline::Estimator;
 use sd360_core::preprocess::Padding;
 use std::time::Instant;
@@ -122,6 +122,7 @@ fn check_args(a: &EvalArgs) -> Result<()> {
 
 fn run(a: &EvalArgs, estimator: &mut Estimator, dataset: &Dataset, baseline: f64) -> Result<Evaluation> {
     let mut aligner = match &a.rig {
+        Some(p) if p.as_os_str() == "auto" => Some(Aligner::per_pair(AlignParams::default())),
         Some(p) => Some(Aligner::new(Rig::read(p)?)),
         None => None,
     };

@@ -8,6 +8,7 @@ use sd360_core::io::{color, maps, ply, preview};
 use sd360_core::photometric::{self, Photometric};
 use sd360_core::pipeline::{Estimate, Estimator};
 use sd360_core::pointcloud::{self, CloudOptions};
+use sd360_core::rig::align::AlignParams;
 use sd360_core::rig::aligner::Aligner;
 use sd360_core::rig::Rig;
 use sd360_core::MapKind;
@@ -109,6 +110,7 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         color::probe_pair(a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap())?;
     }
     let mut aligner = match &a.rig {
+        Some(path) if path.as_os_str() == "auto" => Some(Aligner::per_pair(AlignParams::default())),
         Some(path) => {
             let rig = Rig::read(path)?;
             if rig.is_ideal() {
@@ -156,6 +158,9 @@ fn pair(
     let (t_rig, b_rig) = match aligner.as_mut() {
         Some(al) => {
             let (t2, b2) = al.align(&t, &b);
+            if let Some(why) = al.take_note() {
+                eprintln!("sd360: warning: {} + {}: used as it is, no rig found in the pair: {why}", top.display(), bottom.display());
+            }
             (Some(t2), Some(b2))
         }
         None => (None, None),

@@ -1,16 +1,20 @@
 //! Applying a rig to its frames: both images turned onto the rig axis before depth is estimated,
 //! and the results turned back into the top camera's frame. The maps are made once per image size.
 
+use super::align::{align, AlignParams, PairInput};
 use super::reproject::Reprojection;
 use super::Rig;
 use crate::io::color::ColorImage;
 use crate::map::ScalarMap;
 use crate::pipeline::Estimate;
 
-/// A rig with its re-projection maps for the last image size seen.
+/// A rig with its re-projection maps for the last image size seen; or, made with
+/// [`Aligner::per_pair`], a rig estimated from each pair itself.
 pub struct Aligner {
     pub rig: Rig,
     maps: Option<Maps>,
+    per_pair: Option<AlignParams>,
+    note: Option<String>,
 }
 
 struct Maps {
@@ -21,7 +25,19 @@ struct Maps {
 
 impl Aligner {
     pub fn new(rig: Rig) -> Self {
-        Self { rig, maps: None }
+        Self { rig, maps: None, per_pair: None, note: None }
+    }
+
+    /// Each pair aligned by the rig `sd360 align` finds in that pair alone (for a pair without a
+    /// calibrated rig). Where it finds none the pair is used as it is, and [`Aligner::take_note`]
+    /// says why.
+    pub fn per_pair(params: AlignParams) -> Self {
+        Self { rig: Rig::ideal(None), maps: None, per_pair: Some(params), note: None }
+    }
+
+    /// Why the last pair was not aligned, in per-pair mode.
+    pub fn take_note(&mut self) -> Option<String> {
+        self.note.take()
     }
 
     fn maps(&mut self, height: usize, width: usize) -> &Maps {
@@ -37,6 +53,17 @@ impl Aligner {
 
     /// Both images in the rig frame.
     pub fn align(&mut self, top: &ColorImage, bottom: &ColorImage) -> (ColorImage, ColorImage) {
+        if let Some(p) = &self.per_pair {
+            let pair = PairInput { name: "the pair".into(), top, bottom };
+            self.rig = match align(&[pair], None, p) {
+                Ok(found) => found.rig,
+                Err(e) => {
+                    self.note = Some(e.to_string());
+                    Rig::ideal(None)
+                }
+            };
+            self.maps = None;
+        }
         let m = self.maps(top.height, top.width);
         (m.top.color(top), m.bottom.color(bottom))
     }
