@@ -244,6 +244,7 @@ pub fn read_ground_truth(path: &Path) -> Result<ScalarMap> {
 /// The file's values as float32, NaN and negative values kept (the masks need to see them).
 fn read_raw_ground_truth(path: &Path) -> Result<Array2<f32>> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    crate::io::maps::check_npy_shape(path, &bytes)?;
     let two_d = Array2::<f32>::read_npy(&bytes[..])
         .or_else(|_| Array2::<f64>::read_npy(&bytes[..]).map(|a| a.mapv(|v| v as f32)));
     if let Ok(array) = two_d {

@@ -52,8 +52,49 @@ fn write_npy(path: &Path, map: &ScalarMap) -> Result<()> {
     write_atomic(path, |w| array.write_npy(w).map_err(std::io::Error::other))
 }
 
+/// The shape an .npy header claims, checked against the bytes that follow it before anything is
+/// allocated (a 100-byte file claiming 100000x200000 floats made the reader abort), and against
+/// emptiness (a 0x0 map made later steps panic).
+pub(crate) fn check_npy_shape(path: &Path, bytes: &[u8]) -> Result<()> {
+    let bad = |m: String| Error::data(path, m);
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        return Err(bad("not a .npy array (no \\x93NUMPY magic)".into()));
+    }
+    let (prefix, len) = match bytes[6] {
+        1 => (10, u16::from_le_bytes([bytes[8], bytes[9]]) as usize),
+        _ if bytes.len() >= 12 => (12, u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize),
+        _ => return Err(bad("truncated .npy header".into())),
+    };
+    let header = bytes.get(prefix..prefix + len).ok_or_else(|| bad("truncated .npy header".into()))?;
+    let header = String::from_utf8_lossy(header);
+    let shape = header
+        .split("'shape':")
+        .nth(1)
+        .and_then(|r| r.split_once('(').map(|(_, t)| t))
+        .and_then(|t| t.split_once(')').map(|(dims, _)| dims))
+        .ok_or_else(|| bad(format!("no shape in the .npy header {:?}", header.trim())))?;
+    let dims: Vec<u64> = shape
+        .split(',')
+        .map(str::trim)
+        .filter(|d| !d.is_empty())
+        .map(|d| d.trim_end_matches('L').parse::<u64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| bad(format!("unreadable shape ({shape}) in the .npy header")))?;
+    if dims.contains(&0) {
+        return Err(bad(format!("an empty map (shape {dims:?})")));
+    }
+    let item = if header.contains("f8") { 8 } else { 4 };
+    let need = dims.iter().try_fold(item as u64, |a, &d| a.checked_mul(d));
+    let have = (bytes.len() - prefix - len) as u64;
+    if need.is_none_or(|n| n > have) {
+        return Err(bad(format!("its header claims shape {dims:?}, but the file holds only {have} bytes of data")));
+    }
+    Ok(())
+}
+
 /// A float32 or float64 `H x W` .npy file's bytes as a map; `path` names it in errors.
 pub(crate) fn decode_npy(path: &Path, bytes: &[u8]) -> Result<ScalarMap> {
+    check_npy_shape(path, bytes)?;
     let array = match Array2::<f32>::read_npy(bytes) {
         Ok(a) => a,
         Err(first) => Array2::<f64>::read_npy(bytes)
@@ -167,6 +208,35 @@ mod tests {
             write_map(&p, &sample(), MapKind::Depth).unwrap();
             assert_eq!(read_map(&p, MapKind::Depth).unwrap(), sample(), "{name}");
         }
+    }
+
+    #[test]
+    fn npy_claims_are_checked_before_reading() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("m.npy");
+        let npy = |shape: &str, data: usize| {
+            let mut h = format!("{{'descr': '<f4', 'fortran_order': False, 'shape': {shape}, }}");
+            while (10 + h.len() + 1) % 64 != 0 {
+                h.push(' ');
+            }
+            h.push('\n');
+            let mut v = b"\x93NUMPY\x01\x00".to_vec();
+            v.extend((h.len() as u16).to_le_bytes());
+            v.extend(h.as_bytes());
+            v.extend(vec![0u8; data]);
+            v
+        };
+        for (shape, data, needle) in [
+            ("(0, 0)", 0, "empty map"),
+            ("(100000, 200000)", 100, "only 100 bytes"),
+            ("(18446744073709551615, 2)", 8, "only 8 bytes"),
+        ] {
+            std::fs::write(&p, npy(shape, data)).unwrap();
+            let e = read_map(&p, MapKind::Disparity).unwrap_err().to_string();
+            assert!(e.contains("m.npy") && e.contains(needle), "{shape}: {e}");
+        }
+        std::fs::write(&p, npy("(2, 3)", 24)).unwrap();
+        assert_eq!(read_map(&p, MapKind::Disparity).unwrap().width, 3);
     }
 
     #[test]
