@@ -35,11 +35,6 @@ pub fn align(a: &AlignArgs) -> Result<()> {
         bail!("{}: a rig is written as .json", a.output.display());
     }
     sd360_core::io::check_writable(&a.output)?;
-    if let Some(b) = a.baseline {
-        if !(b.is_finite() && b > 0.0) {
-            bail!("--baseline must be a positive number of metres, got {b}");
-        }
-    }
     if a.max_rows < 64 {
         bail!("--max-rows must be at least 64, got {}", a.max_rows);
     }

@@ -2,7 +2,7 @@
 
 use super::{check_ply_path, check_preview_path};
 use crate::args::{DepthArgs, PointcloudArgs};
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use sd360_core::io::{color, maps, ply, preview};
 use sd360_core::pointcloud::{self, CloudOptions};
 use sd360_core::MapKind;
@@ -12,9 +12,6 @@ pub fn depth(a: &DepthArgs) -> Result<()> {
     maps::check_map_path(&a.output)?;
     if let Some(p) = &a.preview {
         check_preview_path(p)?;
-    }
-    if !(a.baseline.is_finite() && a.baseline > 0.0) {
-        bail!("--baseline must be a positive number of metres, got {}", a.baseline);
     }
     let disparity = maps::read_map(&a.disparity, MapKind::Disparity)?;
     let depth = disparity.disparity_to_depth(a.baseline);

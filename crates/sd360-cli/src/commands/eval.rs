@@ -94,11 +94,6 @@ pub fn eval(a: &EvalArgs) -> Result<()> {
 }
 
 fn check_args(a: &EvalArgs) -> Result<()> {
-    if let Some(b) = a.run.baseline {
-        if !(b.is_finite() && b > 0.0) {
-            bail!("--baseline must be a positive number of metres, got {b}");
-        }
-    }
     if a.limit == Some(0) {
         bail!("--limit must be at least 1");
     }

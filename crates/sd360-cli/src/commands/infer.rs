@@ -27,11 +27,7 @@ struct Targets {
 /// Where a path points once written: its folder resolved (links, `..`), its own name kept.
 fn resolved(path: &Path) -> PathBuf {
     let name = path.file_name().map(PathBuf::from).unwrap_or_default();
-    let dir = match path.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    std::fs::canonicalize(dir).map_or_else(|_| path.to_owned(), |d| d.join(name))
+    std::fs::canonicalize(sd360_core::io::output_dir(path)).map_or_else(|_| path.to_owned(), |d| d.join(name))
 }
 
 impl Targets {
@@ -87,11 +83,6 @@ impl Targets {
 
 pub fn infer(a: &InferArgs) -> Result<()> {
     sd360_core::io::limits::set_max_pixels(a.run.max_pixels);
-    if let Some(b) = a.run.baseline {
-        if !(b.is_finite() && b > 0.0) {
-            bail!("--baseline must be a positive number of metres, got {b}");
-        }
-    }
     let single = Targets {
         depth: a.output.clone(),
         disparity: a.disparity.clone(),
@@ -155,17 +146,14 @@ fn pair(
     let (t, b) = color::read_pair(top, bottom)?;
     // With a rig, depth is estimated in the rig frame and, unless asked for that frame, turned
     // back to the top camera's pixels; the photometric check is made where the matching was.
-    let (t_rig, b_rig) = match aligner.as_mut() {
-        Some(al) => {
-            let (t2, b2) = al.align(&t, &b);
-            if let Some(why) = al.take_note() {
-                eprintln!("sd360: warning: {} + {}: used as it is, no rig found in the pair: {why}", top.display(), bottom.display());
-            }
-            (Some(t2), Some(b2))
+    let aligned = aligner.as_mut().map(|al| {
+        let images = al.align(&t, &b);
+        if let Some(why) = al.take_note() {
+            eprintln!("sd360: warning: {} + {}: used as it is, no rig found in the pair: {why}", top.display(), bottom.display());
         }
-        None => (None, None),
-    };
-    let (tm, bm) = (t_rig.as_ref().unwrap_or(&t), b_rig.as_ref().unwrap_or(&b));
+        images
+    });
+    let (tm, bm) = aligned.as_ref().map_or((&t, &b), |(t2, b2)| (t2, b2));
     let estimate = estimator
         .estimate(tm, bm, ctx.baseline)
         .with_context(|| format!("{} + {}", top.display(), bottom.display()))?;
@@ -206,17 +194,12 @@ fn write(e: &Estimate, top: &color::ColorImage, frame: &str, ctx: &Shared, targe
     Ok(())
 }
 
-fn is_image(path: &Path) -> bool {
-    let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
-    matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg"))
-}
-
 /// The .png and .jpg files of a directory, sorted by name.
 pub(super) fn list_images(dir: &Path) -> Result<Vec<PathBuf>> {
     let mut tops: Vec<PathBuf> = std::fs::read_dir(dir)
         .with_context(|| format!("{}: cannot list directory", dir.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && is_image(p))
+        .filter(|p| p.is_file() && color::is_supported_image(p))
         .collect();
     tops.sort();
     if tops.is_empty() {

@@ -34,22 +34,48 @@ pub(crate) fn unit_to_u8(v: f32) -> u8 {
     (v.clamp(0.0, 1.0) * 255.0).round() as u8
 }
 
-/// Reads a PNG or JPEG into float RGB.
-pub fn read_color(path: &Path) -> Result<ColorImage> {
-    let ext = extension(path);
-    if !matches!(ext.as_str(), "png" | "jpg" | "jpeg") {
+/// Whether a path names a kind of image we read (.png, .jpg, .jpeg).
+pub fn is_supported_image(path: &Path) -> bool {
+    matches!(extension(path).as_str(), "png" | "jpg" | "jpeg")
+}
+
+fn check_supported(path: &Path) -> Result<()> {
+    if !is_supported_image(path) {
         return Err(Error::UnsupportedFormat {
             path: path.to_owned(),
-            extension: ext,
+            extension: extension(path),
             expected: ".png, .jpg, .jpeg",
         });
     }
-    use image::ImageDecoder;
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let decode_error = |e: image::ImageError| Error::Decode {
+    Ok(())
+}
+
+fn decode_error(path: &Path, e: image::ImageError) -> Error {
+    Error::Decode {
         path: path.to_owned(),
         message: e.to_string(),
-    };
+    }
+}
+
+/// The decoder of the image behind `reader`, once its size is within the pixel limit, and its
+/// EXIF orientation (a camera mounted upside down or a mirrored export says so there; viewers
+/// show the image turned accordingly, and so do we).
+fn checked_decoder<'a, R: std::io::BufRead + std::io::Seek + 'a>(
+    path: &Path,
+    reader: image::ImageReader<R>,
+) -> Result<(impl image::ImageDecoder + 'a, image::metadata::Orientation)> {
+    use image::ImageDecoder;
+    let mut decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
+    let (w, h) = decoder.dimensions();
+    super::limits::check_pixels(path, w as u64, h as u64)?;
+    let orientation = decoder.orientation().map_err(|e| decode_error(path, e))?;
+    Ok((decoder, orientation))
+}
+
+/// Reads a PNG or JPEG into float RGB.
+pub fn read_color(path: &Path) -> Result<ColorImage> {
+    check_supported(path)?;
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
@@ -59,13 +85,8 @@ pub fn read_color(path: &Path) -> Result<ColorImage> {
             message: "truncated: the file ends before the JPEG's end-of-image marker".into(),
         });
     }
-    let mut decoder = reader.into_decoder().map_err(decode_error)?;
-    let (w, h) = decoder.dimensions();
-    super::limits::check_pixels(path, w as u64, h as u64)?;
-    // A camera mounted upside down or a mirrored export says so in EXIF; viewers show the image
-    // turned accordingly, and so do we.
-    let orientation = decoder.orientation().map_err(decode_error)?;
-    let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(decode_error)?;
+    let (decoder, orientation) = checked_decoder(path, reader)?;
+    let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
     decoded.apply_orientation(orientation);
     let rgb = decoded.to_rgb32f();
     Ok(ColorImage {
@@ -78,38 +99,27 @@ pub fn read_color(path: &Path) -> Result<ColorImage> {
 /// The `(height, width)` an image will have once read (EXIF orientation applied), from its header
 /// alone, within the pixel limit: what can be checked before any long work starts.
 pub fn probe_size(path: &Path) -> Result<(usize, usize)> {
+    use image::metadata::Orientation;
     use image::ImageDecoder;
-    let decode = |e: image::ImageError| Error::Decode { path: path.to_owned(), message: e.to_string() };
-    let mut decoder = image::ImageReader::open(path)
+    let reader = image::ImageReader::open(path)
         .map_err(|e| Error::io(path, e))?
         .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .into_decoder()
-        .map_err(decode)?;
+        .map_err(|e| Error::io(path, e))?;
+    let (decoder, orientation) = checked_decoder(path, reader)?;
     let (w, h) = decoder.dimensions();
-    super::limits::check_pixels(path, w as u64, h as u64)?;
     let turned = matches!(
-        decoder.orientation().map_err(decode)?,
-        image::metadata::Orientation::Rotate90
-            | image::metadata::Orientation::Rotate270
-            | image::metadata::Orientation::Rotate90FlipH
-            | image::metadata::Orientation::Rotate270FlipH
+        orientation,
+        Orientation::Rotate90 | Orientation::Rotate270 | Orientation::Rotate90FlipH | Orientation::Rotate270FlipH
     );
     Ok(if turned { (w as usize, h as usize) } else { (h as usize, w as usize) })
 }
 
 /// Checks a pair's headers (kinds, sizes, 2:1, the pixel limit) without decoding it.
 pub fn probe_pair(top: &Path, bottom: &Path) -> Result<(usize, usize)> {
-    for p in [top, bottom] {
-        let ext = extension(p);
-        if !matches!(ext.as_str(), "png" | "jpg" | "jpeg") {
-            return Err(Error::UnsupportedFormat { path: p.to_owned(), extension: ext, expected: ".png, .jpg, .jpeg" });
-        }
-    }
+    check_supported(top)?;
+    check_supported(bottom)?;
     let (th, tw) = probe_size(top)?;
-    if tw != 2 * th || th == 0 {
-        return Err(Error::Aspect { path: top.to_owned(), width: tw, height: th });
-    }
+    check_equirect_size(top, th, tw)?;
     let b = probe_size(bottom)?;
     check_same_size(top, (th, tw), bottom, b)?;
     Ok((th, tw))
@@ -117,11 +127,15 @@ pub fn probe_pair(top: &Path, bottom: &Path) -> Result<(usize, usize)> {
 
 /// Fails unless the image is twice as wide as high.
 pub fn check_equirect(path: &Path, image: &ColorImage) -> Result<()> {
-    if image.width != 2 * image.height || image.height == 0 {
+    check_equirect_size(path, image.height, image.width)
+}
+
+fn check_equirect_size(path: &Path, height: usize, width: usize) -> Result<()> {
+    if width != 2 * height || height == 0 {
         return Err(Error::Aspect {
             path: path.to_owned(),
-            width: image.width,
-            height: image.height,
+            width,
+            height,
         });
     }
     Ok(())

@@ -23,13 +23,18 @@ pub fn write_atomic(
     })
 }
 
+/// The folder a file at `path` goes into (`.` for a bare name).
+pub fn output_dir(path: &Path) -> &Path {
+    match path.parent() {
+        Some(p) if !p.as_os_str().is_empty() => p,
+        _ => Path::new("."),
+    }
+}
+
 /// Whether a file could be written at `path` now: its folder exists and takes a new file (tried
 /// with a temporary file, removed at once). For checking every output before long work starts.
 pub fn check_writable(path: &Path) -> Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
+    let dir = output_dir(path);
     let fail = |message: String| Error::Io {
         path: path.to_owned(),
         source: std::io::Error::new(std::io::ErrorKind::PermissionDenied, message),
@@ -52,10 +57,7 @@ pub(crate) fn write_atomic_seek(
     path: &Path,
     f: impl FnOnce(&mut std::fs::File) -> std::io::Result<()>,
 ) -> Result<()> {
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p,
-        _ => Path::new("."),
-    };
+    let dir = output_dir(path);
     if !dir.is_dir() {
         return Err(Error::Io {
             path: path.to_owned(),

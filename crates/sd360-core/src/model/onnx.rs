@@ -48,13 +48,7 @@ impl Model {
             if t.data_type.unwrap_or(0) != proto::DATA_TYPE_FLOAT {
                 continue;
             }
-            let bad = match &t.raw_data {
-                Some(raw) if !raw.is_empty() => raw
-                    .chunks_exact(4)
-                    .filter(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
-                    .count(),
-                _ => t.float_data.iter().filter(|v| !v.is_finite()).count(),
-            };
+            let bad = t.floats().iter().filter(|v| !v.is_finite()).count();
             if bad > 0 {
                 return Err(Error::data(
                     &self.source,

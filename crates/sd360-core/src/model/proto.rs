@@ -92,6 +92,17 @@ impl NodeProto {
     }
 }
 
+impl TensorProto {
+    /// The values of a float32 tensor, from `raw_data` (little-endian) or `float_data`, whichever
+    /// the exporter used.
+    pub fn floats(&self) -> Vec<f32> {
+        match &self.raw_data {
+            Some(raw) if !raw.is_empty() => raw.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+            _ => self.float_data.clone(),
+        }
+    }
+}
+
 pub fn decode(bytes: &[u8]) -> Result<ModelProto, prost::DecodeError> {
     ModelProto::decode(bytes)
 }

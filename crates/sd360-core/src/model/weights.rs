@@ -118,10 +118,7 @@ impl<'g> Weights<'g> {
         }
         let dims: Vec<usize> = t.dims.iter().map(|&d| d.max(0) as usize).collect();
         let count: usize = dims.iter().product();
-        let data: Vec<f32> = match &t.raw_data {
-            Some(raw) if !raw.is_empty() => raw.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-            _ => t.float_data.clone(),
-        };
+        let data = t.floats();
         if data.len() != count {
             return Err(self.error(format!("tensor {stored} holds {} values for shape {dims:?}", data.len())));
         }

@@ -3,8 +3,8 @@
 //! turned by that rotation (the residual offsets are then fractions of a pixel, where the
 //! sub-pixel peak is least biased), with a tighter inlier threshold.
 
-use super::estimate::{estimate_rotation, Bearing, RobustParams};
-use super::matching::{corners, guess_yaw, match_corners, Grey, MatchParams};
+use super::estimate::{epipolar_residual, estimate_rotation, Bearing, RobustParams};
+use super::matching::{corners, guess_yaw, match_corners, Grey, MatchParams, YawGuess};
 use super::{tilt_and_turn, Rig};
 use crate::error::{Error, Result};
 use crate::io::color::ColorImage;
@@ -110,20 +110,7 @@ pub fn align(pairs: &[PairInput], baseline: Option<f64>, p: &AlignParams) -> Res
         let top = grey(pair.top, p.max_rows);
         let bottom = grey(pair.bottom, p.max_rows);
         let guess = guess_yaw(&top, &bottom);
-        if guess.mirrored_score > guess.score + 0.1 {
-            return Err(Error::Invalid(format!(
-                "{}: the bottom image looks mirrored left-right against the top one (their columns \
-                 agree best reversed: {:.2} against {:.2}); flip it before aligning",
-                pair.name, guess.mirrored_score, guess.score
-            )));
-        }
-        if guess.score < p.min_profile_score {
-            return Err(Error::Invalid(format!(
-                "{}: the two images' columns do not agree at any turn (best correlation {:.2}, \
-                 need {:.2}): are they two views of one place from one rig?",
-                pair.name, guess.score, p.min_profile_score
-            )));
-        }
+        check_profiles(&pair.name, &guess, p)?;
         let corners = corners(&top, &p.matching);
         prepared.push(Prepared {
             name: pair.name.clone(),
@@ -202,14 +189,28 @@ fn rms_residual(m: DMat3, kept: &[&Bearing]) -> f64 {
     if kept.is_empty() {
         return 0.0;
     }
-    let sum: f64 = kept
-        .iter()
-        .map(|b| {
-            let n = glam::DVec3::Z.cross(b.top).normalize();
-            n.dot(m * b.bottom).powi(2)
-        })
-        .sum();
+    // Inliers always have a residual (they were chosen by it).
+    let sum: f64 = kept.iter().filter_map(|b| epipolar_residual(m, b)).map(|r| r * r).sum();
     (sum / kept.len() as f64).sqrt()
+}
+
+/// Refuses a pair whose column profiles match best mirrored, or at no turn at all.
+fn check_profiles(name: &str, guess: &YawGuess, p: &AlignParams) -> Result<()> {
+    if guess.mirrored_score > guess.score + 0.1 {
+        return Err(Error::Invalid(format!(
+            "{name}: the bottom image looks mirrored left-right against the top one (their columns \
+             agree best reversed: {:.2} against {:.2}); flip it before aligning",
+            guess.mirrored_score, guess.score
+        )));
+    }
+    if guess.score < p.min_profile_score {
+        return Err(Error::Invalid(format!(
+            "{name}: the two images' columns do not agree at any turn (best correlation {:.2}, \
+             need {:.2}): are they two views of one place from one rig?",
+            guess.score, p.min_profile_score
+        )));
+    }
+    Ok(())
 }
 
 fn too_few(prepared: &[Prepared], matches: &[Vec<Bearing>]) -> Error {
@@ -243,13 +244,7 @@ pub fn from_levelling(pairs: &[PairInput], top_level: DMat3, bottom_level: DMat3
         let top = grey(pair.top, p.max_rows).rotated(top_level);
         let bottom = grey(pair.bottom, p.max_rows).rotated(bottom_level);
         let guess = guess_yaw(&top, &bottom);
-        if guess.mirrored_score > guess.score + 0.1 || guess.score < p.min_profile_score {
-            return Err(Error::Invalid(format!(
-                "{}: the levelled images' columns do not agree at any turn (best correlation {:.2}, \
-                 mirrored {:.2}): are they two views of one place from one rig?",
-                pair.name, guess.score, guess.mirrored_score
-            )));
-        }
+        check_profiles(&pair.name, &guess, p)?;
         c += guess.yaw.cos();
         s += guess.yaw.sin();
     }

@@ -70,6 +70,11 @@ fn residual(m: DMat3, b: &Bearing) -> Option<(f64, DVec3)> {
     Some((n.dot(g), g.cross(n)))
 }
 
+/// The epipolar residual alone (radians, signed), as the fit measures it.
+pub(super) fn epipolar_residual(m: DMat3, b: &Bearing) -> Option<f64> {
+    residual(m, b).map(|(r, _)| r)
+}
+
 /// Gauss-Newton on the given matches with weights from `weight(residual)`; returns the rotation
 /// and the normal matrix of its last step (None when the matches do not fix all three angles).
 fn refine<'a>(
