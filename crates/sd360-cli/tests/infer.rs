@@ -328,7 +328,7 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
         v.extend(extra.iter().map(Into::into));
         v
     };
-    let mut child = Command::new(env!("CARGO_BIN_EXE_sd360"))
+    let child = Command::new(env!("CARGO_BIN_EXE_sd360"))
         .args(args(&[]))
         .stderr(std::process::Stdio::piped())
         .spawn()
