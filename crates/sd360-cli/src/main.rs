@@ -4,6 +4,7 @@ mod args;
 mod commands;
 mod heap;
 mod model_source;
+mod stop;
 mod synth;
 
 use clap::Parser;

@@ -356,3 +356,45 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
     assert!(o.status.success(), "{e}");
     assert!(e.contains(&format!("{} of {pairs} pairs written", pairs - depths)) && e.contains(&format!("({depths} already there)")), "{e}");
 }
+
+#[test]
+fn a_second_signal_stops_at_once_and_leaves_no_partial_pair() {
+    let dir = tempfile::tempdir().unwrap();
+    let (up, down, out) = (dir.path().join("up"), dir.path().join("down"), dir.path().join("out"));
+    std::fs::create_dir_all(&up).unwrap();
+    std::fs::create_dir_all(&down).unwrap();
+    let pairs = 400;
+    for n in 0..pairs {
+        std::fs::copy(repo("tests/fixtures/top.png"), up.join(format!("{n:03}.png"))).unwrap();
+        std::fs::copy(repo("tests/fixtures/bottom.png"), down.join(format!("{n:03}.png"))).unwrap();
+    }
+    let child = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .args(["infer", "--top-dir"])
+        .args([&up, Path::new("--bottom-dir"), &down, Path::new("--out-dir"), &out, Path::new("--model")])
+        .arg(repo("tests/fixtures/tiny.onnx"))
+        .args(["--outputs", "depth,disparity,preview,ply", "--format", "exr", "--threads", "1"])
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let start = std::time::Instant::now();
+    while !out.join("000.cloud.ply").exists() {
+        assert!(start.elapsed().as_secs() < 60, "no output after a minute");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    for _ in 0..2 {
+        Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(2));
+    }
+    let o = child.wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(130), "{e}");
+    assert!(e.contains("second signal") && e.contains("--skip-existing"), "{e}");
+    let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|f| f.unwrap().file_name().to_string_lossy().into_owned()).collect();
+    assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
+    let count = |suffix: &str| names.iter().filter(|n| n.ends_with(suffix)).count();
+    let clouds = count(".cloud.ply");
+    assert!(clouds > 0 && clouds < pairs, "{clouds} of {pairs}");
+    for kind in [".depth.exr", ".disparity.exr", ".preview.png"] {
+        assert_eq!(count(kind), clouds, "a pair with only some outputs: {names:?}");
+    }
+}

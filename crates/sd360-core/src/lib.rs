@@ -13,6 +13,8 @@
 pub mod backend;
 pub mod error;
 pub mod eval;
+#[doc(hidden)]
+pub mod fuzz;
 pub mod geometry;
 pub mod io;
 pub mod map;

@@ -98,7 +98,10 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         single.check()?;
         single.check_distinct(&[a.top.as_deref().unwrap(), a.bottom.as_deref().unwrap()])?;
         // The inputs' headers before the model is loaded: a bad file fails in milliseconds.
-        color::probe_pair(a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap())?;
+        let (h, w) = color::probe_pair(a.top.as_ref().unwrap(), a.bottom.as_ref().unwrap())?;
+        if let Some(note) = sd360_core::io::limits::pair_memory_note(w as u64, h as u64) {
+            eprintln!("sd360: note: {note}");
+        }
     }
     let mut aligner = match &a.rig {
         Some(path) if path.as_os_str() == "auto" => Some(Aligner::per_pair(AlignParams::default())),
@@ -259,20 +262,13 @@ fn directory(
         ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}")
             .expect("progress template"),
     );
-    // Ctrl-C, SIGTERM or SIGHUP: the pair in flight is finished (each output is written whole or
-    // not at all), then the run stops and says what is on disk.
-    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // A second handler cannot be set in one process (tests run one command per process).
-        let _ = ctrlc::set_handler(move || stop.store(true, std::sync::atomic::Ordering::SeqCst));
-    }
+    let stop = crate::stop::Stop::install();
     let mut failed = 0;
     let mut skipped = 0;
     let mut ratios = Vec::new();
     let mut interrupted = false;
     for top in &tops {
-        if stop.load(std::sync::atomic::Ordering::SeqCst) {
+        if stop.requested() {
             interrupted = true;
             break;
         }
@@ -293,6 +289,7 @@ fn directory(
             bar.inc(1);
             continue;
         }
+        stop.set_in_flight(targets.paths().into_iter().cloned().collect());
         let bottom = bottom_dir.join(name);
         let result = if bottom.is_file() {
             pair(ctx, estimator, aligner, top, &bottom, &targets)
@@ -309,6 +306,7 @@ fn directory(
             // not a terminal, which would hide the failure from logs).
             bar.suspend(|| eprintln!("sd360: error: {e:#}"));
         }
+        stop.set_in_flight(Vec::new());
         bar.inc(1);
     }
     bar.finish_and_clear();

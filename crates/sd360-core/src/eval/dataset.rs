@@ -16,7 +16,6 @@ use crate::map::ScalarMap;
 use image::ImageEncoder;
 use ndarray::{Array2, Array3, Axis};
 use ndarray_npy::ReadNpyExt;
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 const FOLDERS: [&str; 3] = ["image_up", "image_down", "disp_up"];
@@ -145,7 +144,7 @@ impl Dataset {
         // After the other files, as the trainer checks them (list_samples).
         check_masks_complete(&split_dir, &samples)?;
         let meta_path = split_dir.join("meta.json");
-        let meta = std::fs::read_to_string(&meta_path).ok().map(|text| {
+        let meta = crate::io::input::read_text(&meta_path, crate::io::input::InputKind::Text).ok().map(|text| {
             serde_json::from_str(&text)
                 .unwrap_or_else(|e| serde_json::Value::String(format!("unreadable meta.json: {e}")))
         });
@@ -199,7 +198,8 @@ impl Sample {
         let gt = read_ground_truth(&self.disparity)?;
         color::check_same_size(&self.top, top, &self.disparity, (gt.height, gt.width))?;
         if let Some(p) = &self.valid {
-            color::check_same_size(&self.top, top, p, mask_header(p)?.size)?;
+            let bytes = crate::io::input::read(p, crate::io::input::InputKind::Image)?;
+            color::check_same_size(&self.top, top, p, mask_header(p, &bytes)?.size)?;
         }
         Ok(top)
     }
@@ -236,22 +236,31 @@ fn image_size(path: &Path) -> Result<(usize, usize)> {
 /// taken (as the trainer does). NaN, infinite and negative values become 0 (invalid), which the
 /// metrics exclude anyway without a mask; with one, [`Sample::load`] clears the mask there.
 pub fn read_ground_truth(path: &Path) -> Result<ScalarMap> {
-    let array = read_raw_ground_truth(path)?;
+    decode_ground_truth(path, &crate::io::input::read(path, crate::io::input::InputKind::Map)?)
+}
+
+/// A ground-truth file's bytes as [`read_ground_truth`] takes them; `path` names them in errors.
+pub fn decode_ground_truth(path: &Path, bytes: &[u8]) -> Result<ScalarMap> {
+    let array = decode_raw_ground_truth(path, bytes)?;
     let (h, w) = array.dim();
     Ok(ScalarMap::new(h, w, array.into_iter().collect()))
 }
 
 /// The file's values as float32, NaN and negative values kept (the masks need to see them).
 fn read_raw_ground_truth(path: &Path) -> Result<Array2<f32>> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    crate::io::maps::check_npy_shape(path, &bytes)?;
-    let two_d = Array2::<f32>::read_npy(&bytes[..])
-        .or_else(|_| Array2::<f64>::read_npy(&bytes[..]).map(|a| a.mapv(|v| v as f32)));
+    decode_raw_ground_truth(path, &crate::io::input::read(path, crate::io::input::InputKind::Map)?)
+}
+
+/// A ground-truth file's bytes as [`read_raw_ground_truth`] takes them; `path` names them in errors.
+pub(crate) fn decode_raw_ground_truth(path: &Path, bytes: &[u8]) -> Result<Array2<f32>> {
+    crate::io::maps::check_npy_shape(path, bytes)?;
+    let two_d = Array2::<f32>::read_npy(bytes)
+        .or_else(|_| Array2::<f64>::read_npy(bytes).map(|a| a.mapv(|v| v as f32)));
     if let Ok(array) = two_d {
         return Ok(array);
     }
-    let array = Array3::<f32>::read_npy(&bytes[..])
-        .or_else(|_| Array3::<f64>::read_npy(&bytes[..]).map(|a| a.mapv(|v| v as f32)))
+    let array = Array3::<f32>::read_npy(bytes)
+        .or_else(|_| Array3::<f64>::read_npy(bytes).map(|a| a.mapv(|v| v as f32)))
         .map_err(|e| {
             Error::data(path, format!("not a float32/float64 H x W (or H x W x C) .npy array ({e})"))
         })?;
@@ -303,9 +312,10 @@ struct MaskHeader {
 
 /// Reads the PNG header of a mask and refuses what the trainer refuses: it accepts PIL modes
 /// `L`, `1` and `P` only, that is grey of 1 to 8 bits and palette images.
-fn mask_header(path: &Path) -> Result<MaskHeader> {
-    let mut head = [0u8; 26];
-    std::fs::File::open(path).and_then(|mut f| f.read_exact(&mut head)).map_err(|e| Error::io(path, e))?;
+fn mask_header(path: &Path, bytes: &[u8]) -> Result<MaskHeader> {
+    let Some(head) = bytes.get(..26) else {
+        return Err(Error::data(path, "not a PNG (a valid_up mask must be an 8-bit single-channel PNG)"));
+    };
     if head[..8] != *b"\x89PNG\r\n\x1a\n" || head[12..16] != *b"IHDR" {
         return Err(Error::data(path, "not a PNG (a valid_up mask must be an 8-bit single-channel PNG)"));
     }
@@ -331,14 +341,14 @@ fn mask_header(path: &Path) -> Result<MaskHeader> {
 /// A `valid_up` mask, true where the trainer's `convert("L")` gives more than 127. Grey of fewer
 /// bits is scaled to 8 (0..=255) by both decoders; a palette maps to grey with PIL's weights.
 pub fn read_valid_mask(path: &Path) -> Result<ValidMask> {
-    let header = mask_header(path)?;
+    decode_valid_mask(path, &crate::io::input::read(path, crate::io::input::InputKind::Image)?)
+}
+
+/// A mask file's bytes as [`read_valid_mask`] takes them; `path` names them in errors.
+pub(crate) fn decode_valid_mask(path: &Path, bytes: &[u8]) -> Result<ValidMask> {
+    let header = mask_header(path, bytes)?;
     let decode = |message: String| Error::Decode { path: path.to_owned(), message };
-    let image = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?
-        .decode()
-        .map_err(|e| decode(e.to_string()))?;
+    let image = crate::io::color::decode_image(path, bytes)?;
     let (w, h) = (image.width() as usize, image.height() as usize);
     // Grey with a tRNS chunk decodes with an alpha channel, a palette as RGB(A): the grey is
     // channel 0, or the palette colour's luminance.

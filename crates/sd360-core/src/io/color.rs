@@ -57,17 +57,29 @@ fn decode_error(path: &Path, e: image::ImageError) -> Error {
     }
 }
 
-/// The decoder of the image behind `reader`, once its size is within the pixel limit, and its
-/// EXIF orientation (a camera mounted upside down or a mirrored export says so there; viewers
-/// show the image turned accordingly, and so do we).
-fn checked_decoder<'a, R: std::io::BufRead + std::io::Seek + 'a>(
+/// The decoder of a PNG's or JPEG's bytes once they pass the checks of [`super::limits`] (size
+/// within the pixel limit; a JPEG complete and big enough for its size), and its EXIF orientation
+/// (a camera mounted upside down or a mirrored export says so there; viewers show the image turned
+/// accordingly, and so do we).
+fn checked_decoder<'a>(
     path: &Path,
-    reader: image::ImageReader<R>,
+    bytes: &'a [u8],
 ) -> Result<(impl image::ImageDecoder + 'a, image::metadata::Orientation)> {
     use image::ImageDecoder;
+    let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| Error::io(path, e))?;
+    let format = reader.format();
+    if format == Some(image::ImageFormat::Jpeg) {
+        // Before the decoder, which may stop at a cut inside the header with a vaguer message.
+        super::limits::check_jpeg_complete(path, bytes)?;
+    }
     let mut decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
     let (w, h) = decoder.dimensions();
     super::limits::check_pixels(path, w as u64, h as u64)?;
+    if format == Some(image::ImageFormat::Jpeg) {
+        super::limits::check_jpeg(path, bytes, w as u64, h as u64)?;
+    }
     let orientation = decoder.orientation().map_err(|e| decode_error(path, e))?;
     Ok((decoder, orientation))
 }
@@ -75,20 +87,13 @@ fn checked_decoder<'a, R: std::io::BufRead + std::io::Seek + 'a>(
 /// Reads a PNG or JPEG into float RGB.
 pub fn read_color(path: &Path) -> Result<ColorImage> {
     check_supported(path)?;
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    if reader.format() == Some(image::ImageFormat::Jpeg) && !super::limits::jpeg_is_complete(&bytes) {
-        return Err(Error::Decode {
-            path: path.to_owned(),
-            message: "truncated: the file ends before the JPEG's end-of-image marker".into(),
-        });
-    }
-    let (decoder, orientation) = checked_decoder(path, reader)?;
-    let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
-    decoded.apply_orientation(orientation);
-    let rgb = decoded.to_rgb32f();
+    let bytes = super::input::read(path, super::input::InputKind::Image)?;
+    decode_color(path, &bytes)
+}
+
+/// Decodes a PNG's or JPEG's bytes into float RGB; `path` names them in errors.
+pub fn decode_color(path: &Path, bytes: &[u8]) -> Result<ColorImage> {
+    let rgb = decode_image(path, bytes)?.to_rgb32f();
     Ok(ColorImage {
         height: rgb.height() as usize,
         width: rgb.width() as usize,
@@ -96,16 +101,22 @@ pub fn read_color(path: &Path) -> Result<ColorImage> {
     })
 }
 
-/// The `(height, width)` an image will have once read (EXIF orientation applied), from its header
-/// alone, within the pixel limit: what can be checked before any long work starts.
+/// A PNG's or JPEG's bytes decoded as they are stored (grey, 16-bit, ...) after the checks of
+/// [`checked_decoder`], EXIF orientation applied: for every reader of image files.
+pub(crate) fn decode_image(path: &Path, bytes: &[u8]) -> Result<image::DynamicImage> {
+    let (decoder, orientation) = checked_decoder(path, bytes)?;
+    let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(|e| decode_error(path, e))?;
+    decoded.apply_orientation(orientation);
+    Ok(decoded)
+}
+
+/// The `(height, width)` an image will have once read (EXIF orientation applied), after every
+/// check short of decoding: what can be checked before any long work starts.
 pub fn probe_size(path: &Path) -> Result<(usize, usize)> {
     use image::metadata::Orientation;
     use image::ImageDecoder;
-    let reader = image::ImageReader::open(path)
-        .map_err(|e| Error::io(path, e))?
-        .with_guessed_format()
-        .map_err(|e| Error::io(path, e))?;
-    let (decoder, orientation) = checked_decoder(path, reader)?;
+    let bytes = super::input::read(path, super::input::InputKind::Image)?;
+    let (decoder, orientation) = checked_decoder(path, &bytes)?;
     let (w, h) = decoder.dimensions();
     let turned = matches!(
         orientation,
@@ -196,6 +207,17 @@ mod tests {
         assert!(e.contains("half.jpg") && e.contains("truncated"), "{e}");
         std::fs::write(&path, &jpeg).unwrap();
         assert!(read_color(&path).is_ok());
+        // The whole file, its header patched to claim 4000x2000 (SOF0: FF C0, length, precision,
+        // height, width): complete, but 0.1 bit a block.
+        let sof = jpeg.windows(2).position(|w| w == [0xFF, 0xC0]).unwrap();
+        let mut claims = jpeg.clone();
+        claims[sof + 5..sof + 9].copy_from_slice(&[0x07, 0xD0, 0x0F, 0xA0]);
+        let path = dir.path().join("claims.jpg");
+        std::fs::write(&path, &claims).unwrap();
+        for e in [read_color(&path).unwrap_err(), probe_size(&path).unwrap_err()] {
+            let e = e.to_string();
+            assert!(e.contains("claims.jpg") && e.contains("4000x2000") && e.contains("bytes of image data"), "{e}");
+        }
     }
 
     #[test]

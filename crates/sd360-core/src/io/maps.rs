@@ -38,7 +38,13 @@ pub fn write_map(path: &Path, map: &ScalarMap, kind: MapKind) -> Result<()> {
 
 pub fn read_map(path: &Path, kind: MapKind) -> Result<ScalarMap> {
     check_map_path(path)?;
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = super::input::read(path, super::input::InputKind::Map)?;
+    decode_map(path, bytes, kind)
+}
+
+/// A map file's bytes, the format taken from `path`'s extension (which names them in errors).
+pub fn decode_map(path: &Path, bytes: Vec<u8>, kind: MapKind) -> Result<ScalarMap> {
+    check_map_path(path)?;
     match extension(path).as_str() {
         "exr" => read_exr(path, bytes),
         "png" => read_png16(path, &bytes, kind),
@@ -125,6 +131,12 @@ fn write_exr(path: &Path, map: &ScalarMap) -> Result<()> {
 }
 
 fn read_exr(path: &Path, bytes: Vec<u8>) -> Result<ScalarMap> {
+    let unreadable = |e: exr::error::Error| Error::data(path, format!("cannot read OpenEXR: {e}"));
+    // The headers first: the pixel limit holds before the decoder allocates what they claim.
+    let meta = exr::meta::MetaData::read_from_buffered(std::io::Cursor::new(&bytes[..]), false).map_err(unreadable)?;
+    for header in &meta.headers {
+        super::limits::check_pixels(path, header.layer_size.width() as u64, header.layer_size.height() as u64)?;
+    }
     let image = read()
         .no_deep_data()
         .largest_resolution_level()
@@ -132,7 +144,7 @@ fn read_exr(path: &Path, bytes: Vec<u8>) -> Result<ScalarMap> {
         .first_valid_layer()
         .all_attributes()
         .from_buffered(std::io::Cursor::new(bytes))
-        .map_err(|e| Error::data(path, format!("cannot read OpenEXR: {e}")))?;
+        .map_err(unreadable)?;
     let layer = image.layer_data;
     let channels = &layer.channel_data.list;
     let named = |n: &str| channels.iter().find(|c| c.name.to_string() == n);
@@ -174,12 +186,7 @@ fn write_png16(path: &Path, map: &ScalarMap, kind: MapKind) -> Result<()> {
 }
 
 fn read_png16(path: &Path, bytes: &[u8], kind: MapKind) -> Result<ScalarMap> {
-    let decoded = image::load_from_memory_with_format(bytes, image::ImageFormat::Png).map_err(
-        |e| Error::Decode {
-            path: path.to_owned(),
-            message: e.to_string(),
-        },
-    )?;
+    let decoded = super::color::decode_image(path, bytes)?;
     let image::DynamicImage::ImageLuma16(grey) = decoded else {
         return Err(Error::data(
             path,

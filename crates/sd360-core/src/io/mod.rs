@@ -1,7 +1,9 @@
-//! File I/O. Inputs: colour images. Outputs: maps, previews, point clouds. Every writer goes through
-//! [`write_atomic`], so a failure never leaves a truncated file behind.
+//! File I/O. Inputs: colour images, maps, models, rig files, every one opened by [`input`]. Outputs:
+//! maps, previews, point clouds. Every writer goes through [`write_atomic`], so a failure never
+//! leaves a truncated file behind.
 
 pub mod color;
+pub mod input;
 pub mod limits;
 pub mod maps;
 pub mod ply;
@@ -45,11 +47,29 @@ pub fn check_writable(path: &Path) -> Result<()> {
     if path.is_dir() {
         return Err(fail("is a directory".into()));
     }
-    tempfile::Builder::new()
-        .prefix(".sd360-write-check.")
+    // The very temporary file the writer will make: this also finds a name too long for it.
+    let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
+    let prefix = format!(".{name}.");
+    temp_builder(&prefix)
         .tempfile_in(dir)
         .map(drop)
-        .map_err(|e| fail(format!("cannot write into {}: {e}", dir.display())))
+        .map_err(|e| match e.kind() {
+            std::io::ErrorKind::InvalidFilename => fail(format!(
+                "the name is too long: outputs are written through a temporary file named .{name}.XXXXXX.tmp, \
+                 over the file system's limit on names (usually 255 bytes)"
+            )),
+            _ => fail(format!("cannot write into {}: {e}", dir.display())),
+        })
+}
+
+/// Temporary files beside an output: `.<name>.<random>.tmp`, created 0666 less the umask (tempfile
+/// makes private 0600 files) so the renamed output has the usual permissions.
+fn temp_builder(prefix: &str) -> tempfile::Builder<'_, 'static> {
+    let mut builder = tempfile::Builder::new();
+    builder.prefix(prefix).suffix(".tmp");
+    #[cfg(unix)]
+    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+    builder
 }
 
 /// Like [`write_atomic`] for encoders that need to seek (OpenEXR).
@@ -68,13 +88,8 @@ pub(crate) fn write_atomic_seek(
         });
     }
     let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
-    let mut builder = tempfile::Builder::new();
     let prefix = format!(".{name}.");
-    builder.prefix(&prefix).suffix(".tmp");
-    // tempfile creates private (0600) files; outputs get the usual 0666 less the umask instead.
-    #[cfg(unix)]
-    builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
-    let mut tmp = builder
+    let mut tmp = temp_builder(&prefix)
         .tempfile_in(dir)
         .map_err(|e| Error::io(path, e))?;
     f(tmp.as_file_mut()).map_err(|e| Error::io(path, e))?;
@@ -137,6 +152,11 @@ mod tests {
         assert!(e.contains("out.exr") && e.contains("does not exist"), "{e}");
         let e = check_writable(dir.path()).unwrap_err().to_string();
         assert!(e.contains("is a directory"), "{e}");
+        // 250 bytes is a legal name, but its temporary file's is not.
+        let long = dir.path().join(format!("{}.exr", "d".repeat(246)));
+        let e = check_writable(&long).unwrap_err().to_string();
+        assert!(e.contains("name is too long") && e.contains(".XXXXXX.tmp"), "{e}");
+        assert!(check_writable(&dir.path().join(format!("{}.exr", "d".repeat(230)))).is_ok());
     }
 
     #[test]

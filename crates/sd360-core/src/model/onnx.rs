@@ -20,7 +20,7 @@ pub struct Model {
 
 impl Model {
     pub fn from_path(path: &Path) -> Result<Self> {
-        let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+        let bytes = crate::io::input::read(path, crate::io::input::InputKind::Model)?;
         Self::from_bytes(path, &bytes)
     }
 

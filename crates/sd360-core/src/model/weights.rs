@@ -117,9 +117,9 @@ impl<'g> Weights<'g> {
             return Err(self.error(format!("tensor {stored} is stored in an external file; export a self-contained model")));
         }
         let dims: Vec<usize> = t.dims.iter().map(|&d| d.max(0) as usize).collect();
-        let count: usize = dims.iter().product();
+        let count = dims.iter().try_fold(1usize, |n, &d| n.checked_mul(d));
         let data = t.floats();
-        if data.len() != count {
+        if count != Some(data.len()) {
             return Err(self.error(format!("tensor {stored} holds {} values for shape {dims:?}", data.len())));
         }
         Ok(Tensor { dims, data })

@@ -49,8 +49,13 @@ fn check_rotation(r: DMat3, path: &Path) -> Result<()> {
 
 /// Reads a Kalibr camchain: `top` and `bottom` name its cameras (`cam0`, `cam1`, ...).
 pub fn from_kalibr(path: &Path, top: &str, bottom: &str, frames: Frames) -> Result<Rig> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-    let docs = YamlLoader::load_from_str(&text).map_err(|e| Error::data(path, format!("not YAML: {e}")))?;
+    let text = crate::io::input::read_text(path, crate::io::input::InputKind::Text)?;
+    parse_kalibr(path, &text, top, bottom, frames)
+}
+
+/// A Kalibr camchain's text; `path` names it in errors.
+pub fn parse_kalibr(path: &Path, text: &str, top: &str, bottom: &str, frames: Frames) -> Result<Rig> {
+    let docs = YamlLoader::load_from_str(text).map_err(|e| Error::data(path, format!("not YAML: {e}")))?;
     let doc = docs.first().ok_or_else(|| Error::data(path, "empty YAML file"))?;
     // Each camera's pose relative to cam0, composed along the chain.
     let mut poses: Vec<(DMat3, DVec3)> = vec![(DMat3::IDENTITY, DVec3::ZERO)];
@@ -129,9 +134,14 @@ fn numbers(v: &serde_json::Value) -> Option<Vec<f64>> {
 /// Reads `R` (or `rotation`, or `euler_deg` {yaw, pitch, roll}: `Rz·Ry·Rx`) and optionally `T`
 /// (or `translation`, metres) of a stereo calibration, top camera first.
 pub fn from_stereo_json(path: &Path, frames: Frames) -> Result<Rig> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::io::input::read_text(path, crate::io::input::InputKind::Text)?;
+    parse_stereo_json(path, &text, frames)
+}
+
+/// A stereo calibration's JSON text; `path` names it in errors.
+pub fn parse_stereo_json(path: &Path, text: &str, frames: Frames) -> Result<Rig> {
     let v: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| Error::data(path, format!("not JSON: {e}")))?;
+        serde_json::from_str(text).map_err(|e| Error::data(path, format!("not JSON: {e}")))?;
     let field = |names: &[&str]| names.iter().find_map(|n| v.get(*n));
     let r = if let Some(rv) = field(&["R", "rotation"]) {
         let n = numbers(rv).filter(|n| n.len() == 9).ok_or_else(|| {

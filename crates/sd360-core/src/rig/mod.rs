@@ -72,8 +72,13 @@ impl Rig {
     }
 
     pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
-        let file: RigFile = serde_json::from_str(&text)
+        let text = crate::io::input::read_text(path, crate::io::input::InputKind::Text)?;
+        Self::parse(path, &text)
+    }
+
+    /// A rig file's text; `path` names it in errors.
+    pub fn parse(path: &Path, text: &str) -> Result<Self> {
+        let file: RigFile = serde_json::from_str(text)
             .map_err(|e| Error::data(path, format!("not an sd360 rig file: {e}")))?;
         file.into_rig().map_err(|m| Error::data(path, m))
     }

@@ -63,8 +63,13 @@ pub fn parse_xmp(xmp: &str) -> Result<Option<PoseTags>, String> {
 
 /// The pose tags of an image file (JPEG or PNG), `None` when it has none.
 pub fn read(path: &Path) -> Result<Option<PoseTags>> {
+    let bytes = crate::io::input::read(path, crate::io::input::InputKind::Image)?;
+    from_image_bytes(path, bytes)
+}
+
+/// The pose tags of an image file's bytes; `path` names them in errors.
+pub fn from_image_bytes(path: &Path, bytes: Vec<u8>) -> Result<Option<PoseTags>> {
     use image::ImageDecoder;
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
     let decode_error = |e: image::ImageError| Error::Decode { path: path.to_owned(), message: e.to_string() };
     let reader = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format().map_err(|e| Error::io(path, e))?;
     let mut decoder = reader.into_decoder().map_err(decode_error)?;

@@ -1,0 +1,69 @@
+//! Stopping directory mode on a signal. The first Ctrl-C (SIGTERM, SIGHUP) asks the loop to stop
+//! after the pair in flight (each output is written whole or not at all); a second one stops at
+//! once, after removing that pair's outputs and temporary files, so no pair is left with only
+//! some of its outputs.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// Exit status after a second signal (128 + SIGINT, as shells report an interrupted command).
+pub const EXIT_NOW: i32 = 130;
+
+#[derive(Clone)]
+pub struct Stop {
+    requested: Arc<AtomicBool>,
+    in_flight: Arc<Mutex<Vec<PathBuf>>>,
+}
+
+impl Stop {
+    /// Installs the handler; a process has one (tests run one command per process).
+    pub fn install() -> Self {
+        let stop = Stop { requested: Arc::default(), in_flight: Arc::default() };
+        let handler = stop.clone();
+        let _ = ctrlc::set_handler(move || {
+            if handler.requested.swap(true, Ordering::SeqCst) {
+                let removed = handler.remove_in_flight();
+                eprintln!("\nsd360: stopped at once by a second signal{removed}; --skip-existing resumes");
+                std::process::exit(EXIT_NOW);
+            }
+            eprintln!("\nsd360: stopping after the pair in flight (a second signal stops at once)");
+        });
+        stop
+    }
+
+    pub fn requested(&self) -> bool {
+        self.requested.load(Ordering::SeqCst)
+    }
+
+    /// The outputs of the pair being computed, removed by a second signal.
+    pub fn set_in_flight(&self, outputs: Vec<PathBuf>) {
+        *self.in_flight.lock().unwrap_or_else(|p| p.into_inner()) = outputs;
+    }
+
+    fn remove_in_flight(&self) -> String {
+        let outputs = self.in_flight.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        let mut removed = 0;
+        for out in &outputs {
+            removed += usize::from(std::fs::remove_file(out).is_ok());
+            remove_temporaries(out);
+        }
+        match removed {
+            0 => String::new(),
+            n => format!(" ({n} finished outputs of the pair in flight removed)"),
+        }
+    }
+}
+
+/// The temporary files `io::write_atomic` makes for `out` (`.<name>.<random>.tmp` beside it).
+fn remove_temporaries(out: &Path) {
+    let (Some(name), dir) = (out.file_name(), sd360_core::io::output_dir(out)) else { return };
+    let prefix = format!(".{}.", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let n = e.file_name().to_string_lossy().into_owned();
+        if n.starts_with(&prefix) && n.ends_with(".tmp") {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
