@@ -1,4 +1,4 @@
-"""Command line: python -m sd360_torch {train,export,import-onnx,convert,fixtures,eval,bench} --help."""
+"""Command line: python -m sd360_torch {train,adapt,export,import-onnx,convert,fixtures,eval,bench} --help."""
 
 from __future__ import annotations
 
@@ -67,6 +67,17 @@ TRAIN_HELP = {
     "aug_eraser_min_size": "smallest box side as a fraction of the image height",
     "aug_eraser_max_size": "largest box side as a fraction of the image height",
     "aug_noise_std": "Gaussian noise sigma drawn in [0, this] per image (0..1 intensities)",
+    # adapt (adapt.py)
+    "top_dir": "folder of top images (.png, .jpg)",
+    "bottom_dir": "folder of bottom images, same names as the top ones",
+    "init": "starting model: an exported .onnx (the shipped one: models/sd360-default.onnx) or weights .pt",
+    "steps": "optimiser steps in all (a resumed run continues to this many)",
+    "anchor_weight": "weight of the distillation toward the starting model",
+    "anchor_inside": "relative distillation weight where the photometric term applies (1 outside)",
+    "smooth_weight": "weight of the edge-aware disparity smoothness",
+    "val_every": "photometric ratio of the held-back pairs every K steps",
+    "checkpoint_every": "write adapt.pt every K steps",
+    "limit": "use only the first N pairs",
 }
 
 
@@ -205,6 +216,19 @@ def _cmd_bench(args) -> None:
     bench_main(args)
 
 
+def _cmd_adapt(args) -> None:
+    from .adapt import AdaptConfig, main
+    from .export import export_weights
+
+    values = {k: v for k, v in vars(args).items() if k != "export"}
+    summary = main(_dataclass_from_arguments(AdaptConfig, values))
+    if args.export:
+        result = export_weights(summary["weights"], args.export)
+        summary["onnx"] = result["path"]
+        summary["onnx_parity"] = result.get("parity")
+    print(json.dumps(summary))
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .train import TrainConfig
 
@@ -287,6 +311,13 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--prepare-only", action="store_true", help="only build/export the models")
     b.add_argument("--json", help="write the report here")
     b.set_defaults(func=_cmd_bench)
+
+    from .adapt import AdaptConfig
+
+    a = sub.add_parser("adapt", help="fine-tune to a rig from its unlabeled pairs (self-supervised)")
+    _add_dataclass_arguments(a, AdaptConfig)
+    a.add_argument("--export", help="also export the adapted model to this .onnx")
+    a.set_defaults(func=_cmd_adapt)
     return p
 
 

@@ -104,7 +104,8 @@ def photometric_mask(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor
 def selfsup_loss(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
                  smooth_weight: float = SMOOTHNESS_WEIGHT) -> tuple[torch.Tensor, dict]:
     """Masked photometric error of the reconstruction plus edge-aware smoothness; with the parts
-    (`photometric`, `smoothness`, `kept`: the fraction of pixels the photometric term used)."""
+    (`photometric`, `smoothness`, `kept`: the fraction of pixels the photometric term used, and
+    `mask`: those pixels)."""
     warped, _ = warp_bottom_to_top(bottom, disp)
     error = photometric_error(warped, top)
     with torch.no_grad():
@@ -113,7 +114,8 @@ def selfsup_loss(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
     photo = (error * mask).sum() / mask.sum().clamp(min=1)
     smooth = smoothness(disp, top)
     loss = photo + smooth_weight * smooth
-    return loss, {"photometric": float(photo.detach()), "smoothness": float(smooth.detach()), "kept": float(kept)}
+    return loss, {"photometric": float(photo.detach()), "smoothness": float(smooth.detach()), "kept": float(kept),
+                  "mask": mask}
 
 
 def photometric_ratio(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
