@@ -47,7 +47,8 @@ TRAIN_HELP = {
                     "fine-tuning from MP3D); ignored once --out has a checkpoint",
     "init_calibration_samples": "training samples that re-estimate the statistics of BatchNorms "
                                 "an ONNX export folded into convolutions (0: leave them folded)",
-    "baseline": "camera baseline in metres for the depth metrics",
+    "baseline": "camera baseline in metres (train: for the depth metrics; adapt: recorded in the adapted "
+                "model, which turns disparity into depth with it)",
     "sync_bn": "SyncBatchNorm across DistributedDataParallel ranks",
     "augment": "all training augmentation (the --aug-* flags); validation is never augmented",
     "progress": "tqdm progress bars",
@@ -222,6 +223,10 @@ def _cmd_adapt(args) -> None:
 
     values = {k: v for k, v in vars(args).items() if k != "export"}
     summary = main(_dataclass_from_arguments(AdaptConfig, values))
+    if summary["stopped_early"]:
+        # Not exported: a stopped run is unfinished; the same command resumes it.
+        print(json.dumps(summary))
+        sys.exit(130)
     if args.export:
         result = export_weights(summary["weights"], args.export)
         summary["onnx"] = result["path"]

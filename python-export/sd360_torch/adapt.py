@@ -50,6 +50,7 @@ class AdaptConfig:
     batch_size: int = 2
     crop_width: int = 256
     height: int | None = None
+    baseline: float | None = None
     anchor_weight: float = 0.5
     anchor_inside: float = 0.05
     smooth_weight: float = selfsup.SMOOTHNESS_WEIGHT
@@ -129,6 +130,11 @@ class Adapter:
         if self.height % 16:
             raise ValueError(f"--height {self.height} must be a multiple of 16")
         self.mode = self.record["preprocess"]
+        if cfg.baseline is not None:
+            if not 0 < cfg.baseline <= 100:
+                raise ValueError(f"--baseline {cfg.baseline}: metres in (0, 100]")
+            # Disparity in degrees does not depend on it; the depth the adapted model reports does.
+            self.record["baseline"] = cfg.baseline
         pairs = list_pairs(cfg.top_dir, cfg.bottom_dir)[: cfg.limit]
         self.names = [t.stem for t, _ in pairs]
         self.pairs = [load_pair(t, b, self.height) for t, b in pairs]

@@ -38,6 +38,16 @@ more pairs make it better. The rotation is found with the baseline on the top ca
 axis: the top camera is taken as level on the bar, the bottom one is brought onto it. The turn\n\
 about the vertical may be anything; tilts up to about 2° are searched.")]
     Align(AlignArgs),
+    /// Fit a model to your own rig from its unlabeled pairs (self-supervised fine-tuning).
+    #[command(after_help = "Examples:\n  sd360 adapt --top-dir up/ --bottom-dir down/ -o my-rig.onnx\n  \
+sd360 adapt --top-dir up/ --bottom-dir down/ -o my-rig.onnx --steps 1000 --baseline 0.191\n  \
+sd360 infer top.jpg bottom.jpg --model my-rig.onnx -o depth.exr\n\n\
+No depth is needed: the bottom image warped by the predicted disparity must reproduce the top one\n\
+(SSIM + L1, masked where it cannot: occlusions, sources outside the image, textureless areas),\n\
+with a pull toward the starting model where the images say nothing. A tenth of the pairs is held\n\
+back and the photometric ratio on them is reported before and after. Runs the Python trainer\n\
+(python-export/, PyTorch); the run folder (default: OUTPUT's name + .adapt) resumes.")]
+    Adapt(AdaptArgs),
     /// Render a synthetic top-bottom 360° stereo dataset (rooms) with exact ground truth.
     Synth(crate::synth::SynthArgs),
     /// Convert a disparity map (degrees) into depth (metres) by the paper's Eq. 1.
@@ -287,6 +297,37 @@ impl MapFormat {
             MapFormat::Npy => "npy",
         }
     }
+}
+
+#[derive(Debug, Args)]
+pub struct AdaptArgs {
+    /// Folder of top images (PNG or JPEG, 2:1).
+    #[arg(long)]
+    pub top_dir: PathBuf,
+    /// Folder of bottom images, with the top images' names.
+    #[arg(long)]
+    pub bottom_dir: PathBuf,
+    /// The adapted model to write (.onnx).
+    #[arg(short, long)]
+    pub output: PathBuf,
+    /// The model to start from (default: the one built in).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Optimiser steps in all (a resumed run continues up to this many).
+    #[arg(long, default_value_t = 300, value_parser = clap::value_parser!(u64).range(1..=10_000_000))]
+    pub steps: u64,
+    /// Distance between the camera centres, metres, recorded in the adapted model.
+    #[arg(long, value_parser = baseline)]
+    pub baseline: Option<f64>,
+    /// Where checkpoints and the log go (default: OUTPUT without .onnx, plus .adapt).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// The Python with torch and sd360_torch (default: $SD360_PYTHON, the checkout's .venv, python3).
+    #[arg(long)]
+    pub python: Option<PathBuf>,
+    /// CPU threads for PyTorch (default: all).
+    #[arg(long, value_parser = threads)]
+    pub threads: Option<usize>,
 }
 
 #[derive(Debug, Args)]

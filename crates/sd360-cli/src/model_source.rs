@@ -5,7 +5,7 @@ use sd360_core::model::Model;
 use std::path::Path;
 
 /// The shipped default model, trained by python-export on `sd360 synth` data (see the README).
-static DEFAULT_MODEL: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/sd360-default.onnx"));
+pub(crate) static DEFAULT_MODEL: &[u8] = include_bytes!(concat!(env!("CARGO_MANIFEST_DIR"), "/../../models/sd360-default.onnx"));
 
 pub fn load(path: Option<&Path>) -> Result<Model> {
     Ok(match path {

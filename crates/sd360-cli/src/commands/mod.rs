@@ -1,5 +1,6 @@
 //! One module per group of subcommands; each checks its outputs' formats before doing any work.
 
+mod adapt;
 mod align;
 mod bench;
 mod bench_rig;
@@ -16,6 +17,7 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Infer(a) => infer::infer(&a),
         Command::Align(a) => align::align(&a),
+        Command::Adapt(a) => adapt::adapt(&a),
         Command::Synth(a) => crate::synth::run(&a),
         Command::Depth(a) => convert::depth(&a),
         Command::Pointcloud(a) => convert::pointcloud(&a),

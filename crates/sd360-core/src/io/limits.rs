@@ -27,7 +27,7 @@ pub fn check_pixels(path: &Path, width: u64, height: u64) -> Result<()> {
     let limit = max_pixels();
     if pixels > limit {
         // Two images as float RGB, the network's inputs and outputs aside.
-        let gib = (2 * pixels * 12) as f64 / (1u64 << 30) as f64;
+        let gib = 24.0 * pixels as f64 / (1u64 << 30) as f64;
         return Err(Error::data(
             path,
             format!(
@@ -47,7 +47,7 @@ pub const NOTE_PIXELS: u64 = 4096 * 8192;
 pub fn pair_memory_note(width: u64, height: u64) -> Option<String> {
     let pixels = width.saturating_mul(height);
     (pixels > NOTE_PIXELS).then(|| {
-        let gib = (2 * pixels * 12) as f64 / (1u64 << 30) as f64;
+        let gib = 24.0 * pixels as f64 / (1u64 << 30) as f64;
         format!(
             "a {width}x{height} pair takes about {gib:.1} GiB to decode before the estimate, and minutes on a \
              CPU; --max-pixels {NOTE_PIXELS} refuses pairs this large"

@@ -1,0 +1,90 @@
+//! `sd360 adapt` through the binary: the Python adaptation run end to end on the tiny model, and
+//! a clear message when no Python with torch is found.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
+}
+
+/// `n` pairs at a constant disparity of 4 rows: windows of one tall smooth-noise texture.
+fn pairs(dir: &Path, n: usize) -> (PathBuf, PathBuf) {
+    let (up, down) = (dir.join("up"), dir.join("down"));
+    std::fs::create_dir_all(&up).unwrap();
+    std::fs::create_dir_all(&down).unwrap();
+    let (h, w, rows) = (64u32, 128u32, 4u32);
+    for i in 0..n {
+        let mut seed = 0x9E37_79B9u32.wrapping_mul(i as u32 + 1);
+        let mut noise = || {
+            seed ^= seed << 13;
+            seed ^= seed >> 17;
+            seed ^= seed << 5;
+            (seed >> 24) as f32
+        };
+        let raw: Vec<f32> = (0..(h + rows + 4) * (w + 4) * 3).map(|_| noise()).collect();
+        let tall = image::RgbImage::from_fn(w, h + rows, |x, y| {
+            let mut c = [0f32; 3];
+            for dy in 0..5 {
+                for dx in 0..5 {
+                    for (k, v) in c.iter_mut().enumerate() {
+                        *v += raw[(((y + dy) * (w + 4) + x + dx) * 3) as usize + k] / 25.0;
+                    }
+                }
+            }
+            image::Rgb(c.map(|v| v as u8))
+        });
+        image::imageops::crop_imm(&tall, 0, 0, w, h).to_image().save(up.join(format!("{i}.png"))).unwrap();
+        image::imageops::crop_imm(&tall, 0, rows, w, h).to_image().save(down.join(format!("{i}.png"))).unwrap();
+    }
+    (up, down)
+}
+
+#[test]
+fn adapt_runs_the_python_trainer_and_writes_a_model() {
+    if !repo(".venv/bin/python").is_file() {
+        eprintln!("skipped: no .venv (bash scripts/setup.sh makes it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let (up, down) = pairs(dir.path(), 3);
+    let out = dir.path().join("my-rig.onnx");
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .arg("adapt")
+        .args([Path::new("--top-dir"), &up, Path::new("--bottom-dir"), &down, Path::new("-o"), &out])
+        .arg("--model")
+        .arg(repo("tests/fixtures/tiny.onnx"))
+        .args(["--steps", "3", "--threads", "2", "--baseline", "0.3"])
+        .output()
+        .unwrap();
+    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(o.status.success(), "{so}\n{se}");
+    assert!(so.contains("adapted in 3 steps") && so.contains("on 1 held-back pairs"), "{so}");
+    let model = sd360_core::model::Model::from_path(&out).unwrap();
+    assert!((model.info.baseline_m - 0.3).abs() < 1e-9, "{}", model.info.baseline_m);
+    assert!(dir.path().join("my-rig.adapt/adapt.pt").is_file());
+    assert!(!dir.path().join("my-rig.adapt/adapted.onnx").exists(), "the export was moved into place");
+}
+
+#[test]
+fn adapt_says_what_to_install_without_python() {
+    let dir = tempfile::tempdir().unwrap();
+    let (up, down) = pairs(dir.path(), 2);
+    let out = dir.path().join("m.onnx");
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .arg("adapt")
+        .args([Path::new("--top-dir"), &up, Path::new("--bottom-dir"), &down, Path::new("-o"), &out])
+        .args(["--python", "/nonexistent/python3"])
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains("/nonexistent/python3") && e.contains("requirements.txt") && e.contains("scripts/setup.sh"), "{e}");
+    assert!(!out.exists());
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .arg("adapt")
+        .args([Path::new("--top-dir"), &up, Path::new("--bottom-dir"), &down, Path::new("-o"), &dir.path().join("m.pt")])
+        .output()
+        .unwrap();
+    assert!(String::from_utf8_lossy(&o.stderr).contains("written as .onnx"));
+}
