@@ -309,17 +309,23 @@ fn confidence_needs_the_matcher_and_model_flags_the_network() {
     }
 }
 
-#[test]
-fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
-    let dir = tempfile::tempdir().unwrap();
-    let (up, down, out) = (dir.path().join("up"), dir.path().join("down"), dir.path().join("out"));
+/// `pairs` copies of the fixture pair in `dir/up` and `dir/down`, and where their outputs go.
+fn fixture_pairs(dir: &Path, pairs: usize) -> (PathBuf, PathBuf, PathBuf) {
+    let (up, down, out) = (dir.join("up"), dir.join("down"), dir.join("out"));
     std::fs::create_dir_all(&up).unwrap();
     std::fs::create_dir_all(&down).unwrap();
-    let pairs = 200;
     for n in 0..pairs {
         std::fs::copy(repo("tests/fixtures/top.png"), up.join(format!("{n:03}.png"))).unwrap();
         std::fs::copy(repo("tests/fixtures/bottom.png"), down.join(format!("{n:03}.png"))).unwrap();
     }
+    (up, down, out)
+}
+
+#[test]
+fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    let pairs = 200;
+    let (up, down, out) = fixture_pairs(dir.path(), pairs);
     let args = |extra: &[&str]| {
         let mut v: Vec<std::ffi::OsString> = ["infer", "--top-dir"].map(Into::into).to_vec();
         v.extend([up.clone().into_os_string(), "--bottom-dir".into(), down.clone().into_os_string()]);
@@ -360,14 +366,8 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
 #[test]
 fn a_second_signal_stops_at_once_and_leaves_no_partial_pair() {
     let dir = tempfile::tempdir().unwrap();
-    let (up, down, out) = (dir.path().join("up"), dir.path().join("down"), dir.path().join("out"));
-    std::fs::create_dir_all(&up).unwrap();
-    std::fs::create_dir_all(&down).unwrap();
     let pairs = 400;
-    for n in 0..pairs {
-        std::fs::copy(repo("tests/fixtures/top.png"), up.join(format!("{n:03}.png"))).unwrap();
-        std::fs::copy(repo("tests/fixtures/bottom.png"), down.join(format!("{n:03}.png"))).unwrap();
-    }
+    let (up, down, out) = fixture_pairs(dir.path(), pairs);
     let child = Command::new(env!("CARGO_BIN_EXE_sd360"))
         .args(["infer", "--top-dir"])
         .args([&up, Path::new("--bottom-dir"), &down, Path::new("--out-dir"), &out, Path::new("--model")])
