@@ -54,7 +54,7 @@ class AdaptConfig:
     anchor_weight: float = 0.5
     anchor_inside: float = 0.05
     smooth_weight: float = selfsup.SMOOTHNESS_WEIGHT
-    val_every: int = 10
+    val_every: int = 50
     checkpoint_every: int = 50
     wrap_pad: int = 16
     seed: int = 0
@@ -241,6 +241,8 @@ class Adapter:
         old = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
             before = self.photometric(self.teacher, self.val_idx)
+            if not resumed:
+                self.log({"step": 0, "val_ratio": _mean(before)})
             bar = None
             if self.cfg.progress:
                 from tqdm import tqdm

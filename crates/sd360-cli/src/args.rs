@@ -319,6 +319,15 @@ pub struct AdaptArgs {
     /// Distance between the camera centres, metres, recorded in the adapted model.
     #[arg(long, value_parser = baseline)]
     pub baseline: Option<f64>,
+    /// Learning rate (Adam).
+    #[arg(long, default_value_t = 2e-5, value_parser = learning_rate)]
+    pub lr: f64,
+    /// Pairs per step.
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u64).range(1..=256))]
+    pub batch_size: u64,
+    /// Columns of the random full-height crops each step trains on (0: whole images).
+    #[arg(long, default_value_t = 256)]
+    pub crop_width: u64,
     /// Where checkpoints and the log go (default: OUTPUT without .onnx, plus .adapt).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
@@ -524,6 +533,13 @@ fn threads(s: &str) -> Result<usize, String> {
 }
 
 /// A camera baseline: positive and finite, at most 100 m.
+fn learning_rate(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v > 0.0 && v <= 1.0 => Ok(v),
+        _ => Err(format!("{s:?}: a learning rate in (0, 1]")),
+    }
+}
+
 fn baseline(s: &str) -> Result<f64, String> {
     let b: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
     if !(b.is_finite() && b > 0.0 && b <= 100.0) {

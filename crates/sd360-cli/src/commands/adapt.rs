@@ -60,6 +60,8 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
         .arg("--out")
         .arg(&run_dir)
         .args(["--steps", &a.steps.to_string()])
+        .args(["--lr", &a.lr.to_string(), "--batch-size", &a.batch_size.to_string()])
+        .args(["--crop-width", &a.crop_width.to_string()])
         .arg("--export")
         .arg(&exported);
     if let Some(b) = a.baseline {
