@@ -235,3 +235,22 @@ fn exif_orientation_is_applied_to_the_pair() {
     let upright = run("top_back.png", "bottom_back.png", "upright.npy");
     assert_eq!(turned.data, upright.data, "the turned pair gives other depth than the same pair upright");
 }
+
+#[test]
+fn eval_outputs_that_cannot_be_written_are_refused_before_evaluating() {
+    let dir = workdir();
+    let split = dir.path().join("data/test");
+    for (from, to) in [("tests/fixtures/top.png", "image_up/0.png"), ("tests/fixtures/bottom.png", "image_down/0.png"), ("tests/fixtures/gt_disparity.npy", "disp_up/0.npy")] {
+        std::fs::create_dir_all(split.join(to).parent().unwrap()).unwrap();
+        std::fs::copy(repo(from), split.join(to)).unwrap();
+    }
+    let eval = ["eval", "--data", "data", "--split", "test", "--model", "m.onnx"];
+    refused(dir.path(), &[&eval[..], &["--report", "missing/r.json"]].concat(), 1, &["missing", "does not exist"]);
+    refused(dir.path(), &[&eval[..], &["--csv", "missing/images.csv"]].concat(), 1, &["missing", "does not exist"]);
+}
+
+#[test]
+fn synth_refuses_a_count_it_could_never_render() {
+    let dir = workdir();
+    refused(dir.path(), &["synth", "--out", "s", "--count", "18446744073709551615"], 2, &["count"]);
+}
