@@ -349,6 +349,7 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{e}");
     assert!(e.contains("stopped by a signal") && e.contains("--skip-existing"), "{e}");
+    assert!(e.contains("pairs complete there"), "{e}");
     // Every pair is whole or absent; no temporary file is left.
     let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|f| f.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
@@ -361,6 +362,7 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{e}");
     assert!(e.contains(&format!("{} of {pairs} pairs written", pairs - depths)) && e.contains(&format!("({depths} already there)")), "{e}");
+    assert!(e.contains(&format!("{pairs} pairs complete there")), "{e}");
 }
 
 #[test]

@@ -35,6 +35,11 @@ impl Targets {
         [&self.depth, &self.disparity, &self.preview, &self.ply, &self.confidence].into_iter().flatten().collect()
     }
 
+    /// Whether every output is there and not empty.
+    fn on_disk(&self) -> bool {
+        self.paths().iter().all(|p| p.metadata().is_ok_and(|m| m.is_file() && m.len() > 0))
+    }
+
     /// No output may overwrite an input or another output.
     fn check_distinct(&self, inputs: &[&Path]) -> Result<()> {
         let outs = self.paths();
@@ -78,6 +83,21 @@ impl Targets {
             bail!("nothing to write: give -o DEPTH, --disparity, --preview, --ply or --confidence");
         }
         Ok(())
+    }
+}
+
+/// Directory mode: the outputs of the pair whose top image is `top`.
+fn pair_targets(a: &InferArgs, out_dir: &Path, top: &Path) -> Targets {
+    let stem = top.file_stem().expect("listed file has a stem").to_string_lossy();
+    let ext = a.format.extension();
+    let out = |kind: &str, e: &str| out_dir.join(format!("{stem}.{kind}.{e}"));
+    let wants = |k: OutputKind| a.outputs.contains(&k);
+    Targets {
+        depth: wants(OutputKind::Depth).then(|| out("depth", ext)),
+        disparity: wants(OutputKind::Disparity).then(|| out("disparity", ext)),
+        preview: wants(OutputKind::Preview).then(|| out("preview", "png")),
+        ply: wants(OutputKind::Ply).then(|| out("cloud", "ply")),
+        confidence: wants(OutputKind::Confidence).then(|| out("confidence", ext)),
     }
 }
 
@@ -257,7 +277,6 @@ fn directory(
     check_pair_names(&tops, bottom_dir)?;
     std::fs::create_dir_all(out_dir).with_context(|| format!("{}: cannot create", out_dir.display()))?;
     sd360_core::io::check_writable(&out_dir.join("outputs"))?;
-    let ext = a.format.extension();
     let bar = ProgressBar::new(tops.len() as u64).with_style(
         ProgressStyle::with_template("{bar:40} {pos}/{len} pairs, {elapsed} elapsed, eta {eta} {msg}")
             .expect("progress template"),
@@ -274,17 +293,9 @@ fn directory(
         }
         let name = top.file_name().expect("listed file has a name");
         let stem = top.file_stem().expect("listed file has a stem").to_string_lossy();
-        let out = |kind: &str, e: &str| out_dir.join(format!("{stem}.{kind}.{e}"));
-        let wants = |k: OutputKind| a.outputs.contains(&k);
-        let targets = Targets {
-            depth: wants(OutputKind::Depth).then(|| out("depth", ext)),
-            disparity: wants(OutputKind::Disparity).then(|| out("disparity", ext)),
-            preview: wants(OutputKind::Preview).then(|| out("preview", "png")),
-            ply: wants(OutputKind::Ply).then(|| out("cloud", "ply")),
-            confidence: wants(OutputKind::Confidence).then(|| out("confidence", ext)),
-        };
+        let targets = pair_targets(a, out_dir, top);
         bar.set_message(stem.to_string());
-        if a.skip_existing && targets.paths().iter().all(|p| p.metadata().is_ok_and(|m| m.len() > 0)) {
+        if a.skip_existing && targets.on_disk() {
             skipped += 1;
             bar.inc(1);
             continue;
@@ -313,7 +324,13 @@ fn directory(
     let attempted = bar.position() as usize;
     let done = attempted - failed - skipped;
     let already = if skipped > 0 { format!(" ({skipped} already there)") } else { String::new() };
-    eprintln!("sd360: {done} of {} pairs written to {}{already}", tops.len(), out_dir.display());
+    // Counted on disk, not from the loop: what a user will find there.
+    let complete = tops.iter().filter(|t| pair_targets(a, out_dir, t).on_disk()).count();
+    eprintln!(
+        "sd360: {done} of {} pairs written to {}{already}; {complete} pairs complete there",
+        tops.len(),
+        out_dir.display()
+    );
     if interrupted {
         bail!(
             "stopped by a signal after {attempted} of {} pairs (each output is whole); run again with \
