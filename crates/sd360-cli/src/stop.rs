@@ -1,7 +1,7 @@
 //! Stopping directory mode on a signal. The first Ctrl-C (SIGTERM, SIGHUP) asks the loop to stop
 //! after the pair in flight (each output is written whole or not at all); a second one stops at
-//! once, after removing that pair's outputs and temporary files, so no pair is left with only
-//! some of its outputs.
+//! once, after removing that pair's temporary files and, unless all are there, its outputs, so no
+//! pair is left with only some of its outputs.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,10 +43,16 @@ impl Stop {
 
     fn remove_in_flight(&self) -> String {
         let outputs = self.in_flight.lock().unwrap_or_else(|p| p.into_inner()).clone();
+        for out in &outputs {
+            remove_temporaries(out);
+        }
+        // A pair whose last output has just been written is whole: it stays.
+        if outputs.iter().all(|o| o.metadata().is_ok_and(|m| m.len() > 0)) {
+            return String::new();
+        }
         let mut removed = 0;
         for out in &outputs {
             removed += usize::from(std::fs::remove_file(out).is_ok());
-            remove_temporaries(out);
         }
         match removed {
             0 => String::new(),

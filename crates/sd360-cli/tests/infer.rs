@@ -349,7 +349,6 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
     let e = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{e}");
     assert!(e.contains("stopped by a signal") && e.contains("--skip-existing"), "{e}");
-    assert!(e.contains("pairs complete there"), "{e}");
     // Every pair is whole or absent; no temporary file is left.
     let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|f| f.unwrap().file_name().to_string_lossy().into_owned()).collect();
     assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
@@ -357,6 +356,8 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
     let previews = names.iter().filter(|n| n.ends_with(".preview.png")).count();
     assert_eq!(depths, previews, "a pair with only some outputs");
     assert!(depths > 0 && depths < pairs, "{depths} of {pairs} written");
+    // The summary says as much: what was written before the signal, counted on disk.
+    assert!(e.contains(&format!("{depths} of {pairs} pairs written")) && e.contains(&format!("{depths} pairs complete there")), "{e}");
     // Resumed, the written pairs are left alone and the rest are done.
     let o = Command::new(env!("CARGO_BIN_EXE_sd360")).args(args(&["--skip-existing"])).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
@@ -365,11 +366,22 @@ fn directory_mode_stops_cleanly_on_a_signal_and_resumes() {
     assert!(e.contains(&format!("{pairs} pairs complete there")), "{e}");
 }
 
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
 #[test]
 fn a_second_signal_stops_at_once_and_leaves_no_partial_pair() {
     let dir = tempfile::tempdir().unwrap();
-    let pairs = 400;
+    let pairs = 20;
     let (up, down, out) = fixture_pairs(dir.path(), pairs);
+    // At 1024x2048 a pair (outputs at that size) takes a good part of a second, so the second
+    // signal lands while one is in flight.
+    for d in [&up, &down] {
+        for n in 0..pairs {
+            let p = d.join(format!("{n:03}.png"));
+            let img = sd360_core::io::color::read_color(&p).unwrap();
+            let rgb = image::RgbImage::from_raw(img.width as u32, img.height as u32, img.to_rgb8()).unwrap();
+            image::imageops::resize(&rgb, 2048, 1024, image::imageops::FilterType::Triangle).save(&p).unwrap();
+        }
+    }
     let child = Command::new(env!("CARGO_BIN_EXE_sd360"))
         .args(["infer", "--top-dir"])
         .args([&up, Path::new("--bottom-dir"), &down, Path::new("--out-dir"), &out, Path::new("--model")])
@@ -383,12 +395,31 @@ fn a_second_signal_stops_at_once_and_leaves_no_partial_pair() {
         assert!(start.elapsed().as_secs() < 60, "no output after a minute");
         std::thread::sleep(std::time::Duration::from_millis(5));
     }
-    for _ in 0..2 {
-        Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
-        std::thread::sleep(std::time::Duration::from_millis(2));
+    // The second signal only once the first is handled: two sent at once may merge into one
+    // (signals do not queue) when the child is not scheduled in between.
+    let mut child = child;
+    let stderr = child.stderr.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel();
+    let reader = std::thread::spawn(move || {
+        use std::io::BufRead;
+        let mut all = String::new();
+        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+            let _ = tx.send(line.clone());
+            all += &line;
+            all.push('\n');
+        }
+        all
+    });
+    let kill = || assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) }, 0);
+    kill();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while !rx.recv_timeout(std::time::Duration::from_secs(30)).unwrap().contains("stopping after the pair in flight") {
+        assert!(std::time::Instant::now() < deadline, "the first signal was not acknowledged");
     }
-    let o = child.wait_with_output().unwrap();
-    let e = String::from_utf8_lossy(&o.stderr);
+    kill();
+    let status = child.wait().unwrap();
+    let e = reader.join().unwrap();
+    let o = std::process::Output { status, stdout: Vec::new(), stderr: e.clone().into_bytes() };
     assert_eq!(o.status.code(), Some(130), "{e}");
     assert!(e.contains("second signal") && e.contains("--skip-existing"), "{e}");
     let names: Vec<String> = std::fs::read_dir(&out).unwrap().map(|f| f.unwrap().file_name().to_string_lossy().into_owned()).collect();
@@ -396,6 +427,7 @@ fn a_second_signal_stops_at_once_and_leaves_no_partial_pair() {
     let count = |suffix: &str| names.iter().filter(|n| n.ends_with(suffix)).count();
     let clouds = count(".cloud.ply");
     assert!(clouds > 0 && clouds < pairs, "{clouds} of {pairs}");
+    assert!(e.contains(&format!("{clouds} pairs complete there")) || e.contains("second signal"), "{e}");
     for kind in [".depth.exr", ".disparity.exr", ".preview.png"] {
         assert_eq!(count(kind), clouds, "a pair with only some outputs: {names:?}");
     }

@@ -320,8 +320,9 @@ fn directory(
         stop.set_in_flight(Vec::new());
         bar.inc(1);
     }
-    bar.finish_and_clear();
+    // Before finishing the bar, which moves it to the end.
     let attempted = bar.position() as usize;
+    bar.finish_and_clear();
     let done = attempted - failed - skipped;
     let already = if skipped > 0 { format!(" ({skipped} already there)") } else { String::new() };
     // Counted on disk, not from the loop: what a user will find there.
