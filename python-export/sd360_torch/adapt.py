@@ -263,7 +263,8 @@ class Adapter:
             if bar is not None:
                 bar.close()
             self.save()
-            after = self.photometric(self.model, self.val_idx)
+            # A stopped run is unfinished: no time spent measuring it.
+            after = [] if self.stop else self.photometric(self.model, self.val_idx)
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
