@@ -113,4 +113,5 @@ def test_shift_has_one_kernel_shared_by_all_channels():
     with torch.no_grad():
         many = lcv.shift(f.repeat(1, 5, 1, 1))
         for c in range(5):
-            assert torch.equal(many[:, c:c + 1], lcv.shift(f))
+            # One channel and five run through different convolution kernels on some CPUs.
+            torch.testing.assert_close(many[:, c:c + 1], lcv.shift(f), rtol=0, atol=1e-6)

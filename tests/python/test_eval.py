@@ -49,8 +49,10 @@ def model():
     f = ROOT / "tests" / "fixtures"
     with torch.no_grad():
         d = m(*(torch.from_numpy(np.load(f / f"{k}.npy")) for k in ("top", "bottom", "polar")))
-    # The same weights as tiny.onnx: its PyTorch output, bit for bit.
-    assert np.array_equal(d.numpy(), np.load(f / "disparity.npy"))
+    # The same weights as tiny.onnx: its PyTorch output. Not bit for bit across machines: PyTorch's
+    # CPU kernels differ by processor (the fixture was made on an Intel CPU with AMX; an AMD EPYC
+    # gives differences of up to 2.2e-4°).
+    np.testing.assert_allclose(d.numpy(), np.load(f / "disparity.npy"), rtol=0, atol=1e-3)
     return m
 
 
