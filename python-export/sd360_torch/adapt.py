@@ -152,9 +152,8 @@ class Adapter:
             from .import_onnx import import_onnx
 
             imported = import_onnx(path)
-            record = {"preprocess": imported.preprocess, "trained_hw": list(imported.trained_hw),
-                      "baseline": imported.baseline,
-                      "provenance": {**imported.provenance, "imported_from": imported.import_record(path)}}
+            record = imported.weights_record(path)
+            del record["model"]
             return imported.model, record
         return load_weights(path)
 

@@ -64,6 +64,12 @@ class ImportedOnnx:
         return {"file": str(path), "sha256": self.sha256, "format": "onnx",
                 "folded_batchnorm": list(self.folded_batchnorm), "batchnorm_calibrated": False}
 
+    def weights_record(self, path: str | Path) -> dict:
+        """The weights file this import makes (what `load_weights` and the trainer read), its
+        provenance saying where it came from."""
+        return weights_record(self.model, self.preprocess, self.trained_hw, self.baseline,
+                              {**self.provenance, "imported_from": self.import_record(path)})
+
 
 def file_sha256(path: str | Path) -> str:
     h = hashlib.sha256()
@@ -292,9 +298,7 @@ def import_onnx(path: str | Path) -> ImportedOnnx:
 def import_onnx_weights(path: str | Path, out: str | Path) -> ImportedOnnx:
     """ONNX -> weights file (what `export` and `train --init-weights` read)."""
     imported = import_onnx(path)
-    provenance = {**imported.provenance, "imported_from": imported.import_record(path)}
-    atomic_save(weights_record(imported.model, imported.preprocess, imported.trained_hw,
-                               imported.baseline, provenance), out)
+    atomic_save(imported.weights_record(path), out)
     return imported
 
 

@@ -90,15 +90,16 @@ def smoothness(disp: torch.Tensor, image: torch.Tensor) -> torch.Tensor:
     return (dx * torch.exp(-ix)).mean() + (dy * torch.exp(-iy)).mean()
 
 
-def photometric_mask(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
-                     error: torch.Tensor | None = None) -> torch.Tensor:
+def photometric_mask(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor) -> torch.Tensor:
     """Where the photometric term applies (`B x H x W` bool): source inside the image, not
     occluded, and warping explains more than the unwarped bottom image does."""
     warped, inside = warp_bottom_to_top(bottom, disp)
-    if error is None:
-        error = photometric_error(warped, top)
-    identity = photometric_error(bottom, top)
-    return inside & ~occluded(disp) & (error < identity)
+    return _mask(top, bottom, disp, photometric_error(warped, top), inside)
+
+
+def _mask(top, bottom, disp, error, inside) -> torch.Tensor:
+    """`photometric_mask` from the warp's error and validity, already computed."""
+    return inside & ~occluded(disp) & (error < photometric_error(bottom, top))
 
 
 def selfsup_loss(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
@@ -106,10 +107,10 @@ def selfsup_loss(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
     """Masked photometric error of the reconstruction plus edge-aware smoothness; with the parts
     (`photometric`, `smoothness`, `kept`: the fraction of pixels the photometric term used, and
     `mask`: those pixels)."""
-    warped, _ = warp_bottom_to_top(bottom, disp)
+    warped, inside = warp_bottom_to_top(bottom, disp)
     error = photometric_error(warped, top)
     with torch.no_grad():
-        mask = photometric_mask(top, bottom, disp.detach(), error.detach())
+        mask = _mask(top, bottom, disp.detach(), error.detach(), inside)
     kept = mask.float().mean()
     photo = (error * mask).sum() / mask.sum().clamp(min=1)
     smooth = smoothness(disp, top)

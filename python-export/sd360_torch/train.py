@@ -210,9 +210,7 @@ class Trainer:
         is_onnx = path.suffix.lower() == ".onnx"
         if is_onnx:
             imported = import_onnx(path)
-            record = weights_record(imported.model, imported.preprocess, imported.trained_hw,
-                                    imported.baseline,
-                                    {**imported.provenance, "imported_from": imported.import_record(path)})
+            record = imported.weights_record(path)
         else:
             record = torch.load(path, map_location="cpu", weights_only=False)
         self._load_model_state(record)

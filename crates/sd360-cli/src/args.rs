@@ -532,7 +532,7 @@ fn threads(s: &str) -> Result<usize, String> {
     Ok(n)
 }
 
-/// A camera baseline: positive and finite, at most 100 m.
+/// A learning rate in (0, 1].
 fn learning_rate(s: &str) -> Result<f64, String> {
     match s.parse::<f64>() {
         Ok(v) if v > 0.0 && v <= 1.0 => Ok(v),
@@ -540,6 +540,7 @@ fn learning_rate(s: &str) -> Result<f64, String> {
     }
 }
 
+/// A camera baseline: positive and finite, at most 100 m.
 fn baseline(s: &str) -> Result<f64, String> {
     let b: f64 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
     if !(b.is_finite() && b > 0.0 && b <= 100.0) {

@@ -44,10 +44,10 @@ impl Stop {
     fn remove_in_flight(&self) -> String {
         let outputs = self.in_flight.lock().unwrap_or_else(|p| p.into_inner()).clone();
         for out in &outputs {
-            remove_temporaries(out);
+            sd360_core::io::remove_temporaries(out);
         }
         // A pair whose last output has just been written is whole: it stays.
-        if outputs.iter().all(|o| o.metadata().is_ok_and(|m| m.len() > 0)) {
+        if all_written(&outputs) {
             return String::new();
         }
         let mut removed = 0;
@@ -61,15 +61,7 @@ impl Stop {
     }
 }
 
-/// The temporary files `io::write_atomic` makes for `out` (`.<name>.<random>.tmp` beside it).
-fn remove_temporaries(out: &Path) {
-    let (Some(name), dir) = (out.file_name(), sd360_core::io::output_dir(out)) else { return };
-    let prefix = format!(".{}.", name.to_string_lossy());
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
-    for e in entries.flatten() {
-        let n = e.file_name().to_string_lossy().into_owned();
-        if n.starts_with(&prefix) && n.ends_with(".tmp") {
-            let _ = std::fs::remove_file(e.path());
-        }
-    }
+/// Whether every output is there as a non-empty file.
+pub fn all_written(outputs: &[impl AsRef<Path>]) -> bool {
+    outputs.iter().all(|p| p.as_ref().metadata().is_ok_and(|m| m.is_file() && m.len() > 0))
 }

@@ -82,7 +82,7 @@ pub fn text(bytes: &[u8]) {
     for rig in rigs.into_iter().flatten() {
         for m in [rig.bottom_to_top, rig.top_to_rig] {
             // Loose: chains of rotations each checked to 1e-6 compose to a little more.
-            let off = (m.transpose() * m - glam::DMat3::IDENTITY).to_cols_array().iter().fold(0.0f64, |a, v| a.max(v.abs()));
+            let off = crate::rig::orthogonality_error(m);
             assert!(off < 1e-4 && m.determinant() > 0.0, "accepted a rig with a rotation that is not one: {m:?}");
         }
         assert!(rig.baseline.is_none_or(|b| b.is_finite() && b > 0.0), "accepted baseline {:?}", rig.baseline);

@@ -3,13 +3,12 @@
 
 use super::has_extension;
 use crate::args::AdaptArgs;
-use anyhow::{bail, Context, Result};
 use crate::model_source::DEFAULT_MODEL;
+use anyhow::{bail, Context, Result};
 use sd360_core::serde_json;
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
-
 
 const SETUP_HINT: &str = "sd360 adapt runs the Python trainer: Python 3 with the packages of \
 python-export/requirements.txt (PyTorch, onnx, onnxruntime, ...) and the sd360_torch package. In a \

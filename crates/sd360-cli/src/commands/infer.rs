@@ -37,7 +37,7 @@ impl Targets {
 
     /// Whether every output is there and not empty.
     fn on_disk(&self) -> bool {
-        self.paths().iter().all(|p| p.metadata().is_ok_and(|m| m.is_file() && m.len() > 0))
+        crate::stop::all_written(&self.paths())
     }
 
     /// No output may overwrite an input or another output.

@@ -16,6 +16,7 @@ use crate::map::ScalarMap;
 use image::ImageEncoder;
 use ndarray::{Array2, Array3, Axis};
 use ndarray_npy::ReadNpyExt;
+use std::io::Read as _;
 use std::path::{Path, PathBuf};
 
 const FOLDERS: [&str; 3] = ["image_up", "image_down", "disp_up"];
@@ -198,8 +199,11 @@ impl Sample {
         let gt = read_ground_truth(&self.disparity)?;
         color::check_same_size(&self.top, top, &self.disparity, (gt.height, gt.width))?;
         if let Some(p) = &self.valid {
-            let bytes = crate::io::input::read(p, crate::io::input::InputKind::Image)?;
-            color::check_same_size(&self.top, top, p, mask_header(p, &bytes)?.size)?;
+            // The header alone: the mask is decoded when the sample is loaded.
+            let (file, _) = crate::io::input::open(p, crate::io::input::InputKind::Image)?;
+            let mut head = Vec::with_capacity(26);
+            file.take(26).read_to_end(&mut head).map_err(|e| Error::io(p, e))?;
+            color::check_same_size(&self.top, top, p, mask_header(p, &head)?.size)?;
         }
         Ok(top)
     }
@@ -313,12 +317,10 @@ struct MaskHeader {
 /// Reads the PNG header of a mask and refuses what the trainer refuses: it accepts PIL modes
 /// `L`, `1` and `P` only, that is grey of 1 to 8 bits and palette images.
 fn mask_header(path: &Path, bytes: &[u8]) -> Result<MaskHeader> {
-    let Some(head) = bytes.get(..26) else {
-        return Err(Error::data(path, "not a PNG (a valid_up mask must be an 8-bit single-channel PNG)"));
+    let head = match bytes.get(..26) {
+        Some(h) if h[..8] == *b"\x89PNG\r\n\x1a\n" && h[12..16] == *b"IHDR" => h,
+        _ => return Err(Error::data(path, "not a PNG (a valid_up mask must be an 8-bit single-channel PNG)")),
     };
-    if head[..8] != *b"\x89PNG\r\n\x1a\n" || head[12..16] != *b"IHDR" {
-        return Err(Error::data(path, "not a PNG (a valid_up mask must be an 8-bit single-channel PNG)"));
-    }
     let be = |b: &[u8]| u32::from_be_bytes([b[0], b[1], b[2], b[3]]) as usize;
     let (bits, colour) = (head[24], head[25]);
     let kind = match (colour, bits) {

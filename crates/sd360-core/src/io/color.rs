@@ -69,16 +69,16 @@ fn checked_decoder<'a>(
     let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
         .with_guessed_format()
         .map_err(|e| Error::io(path, e))?;
-    let format = reader.format();
-    if format == Some(image::ImageFormat::Jpeg) {
-        // Before the decoder, which may stop at a cut inside the header with a vaguer message.
-        super::limits::check_jpeg_complete(path, bytes)?;
-    }
+    // Before the decoder, which may stop at a cut inside the header with a vaguer message.
+    let jpeg_scan = match reader.format() {
+        Some(image::ImageFormat::Jpeg) => Some(super::limits::check_jpeg_complete(path, bytes)?),
+        _ => None,
+    };
     let mut decoder = reader.into_decoder().map_err(|e| decode_error(path, e))?;
     let (w, h) = decoder.dimensions();
     super::limits::check_pixels(path, w as u64, h as u64)?;
-    if format == Some(image::ImageFormat::Jpeg) {
-        super::limits::check_jpeg(path, bytes, w as u64, h as u64)?;
+    if let Some(scan) = jpeg_scan {
+        super::limits::check_jpeg_data(path, scan, w as u64, h as u64)?;
     }
     let orientation = decoder.orientation().map_err(|e| decode_error(path, e))?;
     Ok((decoder, orientation))

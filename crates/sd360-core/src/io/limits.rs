@@ -26,8 +26,7 @@ pub fn check_pixels(path: &Path, width: u64, height: u64) -> Result<()> {
     let pixels = width.saturating_mul(height);
     let limit = max_pixels();
     if pixels > limit {
-        // Two images as float RGB, the network's inputs and outputs aside.
-        let gib = 24.0 * pixels as f64 / (1u64 << 30) as f64;
+        let gib = pair_gib(pixels);
         return Err(Error::data(
             path,
             format!(
@@ -39,6 +38,12 @@ pub fn check_pixels(path: &Path, width: u64, height: u64) -> Result<()> {
     Ok(())
 }
 
+/// GiB that decoding a pair of `pixels`-pixel images takes: two images as float RGB, the network's
+/// inputs and outputs aside.
+fn pair_gib(pixels: u64) -> f64 {
+    24.0 * pixels as f64 / (1u64 << 30) as f64
+}
+
 /// Above this many pixels an image is large enough that a user should hear what a pair costs.
 pub const NOTE_PIXELS: u64 = 4096 * 8192;
 
@@ -47,7 +52,7 @@ pub const NOTE_PIXELS: u64 = 4096 * 8192;
 pub fn pair_memory_note(width: u64, height: u64) -> Option<String> {
     let pixels = width.saturating_mul(height);
     (pixels > NOTE_PIXELS).then(|| {
-        let gib = 24.0 * pixels as f64 / (1u64 << 30) as f64;
+        let gib = pair_gib(pixels);
         format!(
             "a {width}x{height} pair takes about {gib:.1} GiB to decode before the estimate, and minutes on a \
              CPU; --max-pixels {NOTE_PIXELS} refuses pairs this large"
@@ -60,13 +65,12 @@ pub fn jpeg_is_complete(bytes: &[u8]) -> bool {
     jpeg_scan_bytes(bytes).is_some()
 }
 
-/// Refuses a JPEG that cannot hold the image its header claims. Huffman coding spends at least
-/// one bit on every 8x8 block of the full-resolution component (baseline: a DC code and an
-/// end-of-block code; progressive: the DC scan), so fewer bits of scan data than blocks means a
-/// cut or doctored file whose decoder would invent the rest. (Arithmetic-coded JPEGs, which
-/// could go below, are not decoded at all.)
-pub fn check_jpeg(path: &Path, bytes: &[u8], width: u64, height: u64) -> Result<()> {
-    let scan = check_jpeg_complete(path, bytes)?;
+/// Refuses a JPEG that cannot hold the image its header claims, from its `scan` bytes of image
+/// data ([`check_jpeg_complete`]). Huffman coding spends at least one bit on every 8x8 block of
+/// the full-resolution component (baseline: a DC code and an end-of-block code; progressive: the
+/// DC scan), so fewer bits of scan data than blocks means a cut or doctored file whose decoder
+/// would invent the rest. (Arithmetic-coded JPEGs, which could go below, are not decoded at all.)
+pub fn check_jpeg_data(path: &Path, scan: u64, width: u64, height: u64) -> Result<()> {
     let blocks = width.div_ceil(8).saturating_mul(height.div_ceil(8));
     if scan.saturating_mul(8) < blocks {
         return Err(Error::Decode {
@@ -184,11 +188,12 @@ mod tests {
     #[test]
     fn a_jpeg_too_small_for_its_header_is_refused() {
         let full = jpeg();
-        assert!(check_jpeg(Path::new("ok.jpg"), &full, 64, 32).is_ok());
+        let scan = check_jpeg_complete(Path::new("ok.jpg"), &full).unwrap();
+        assert!(check_jpeg_data(Path::new("ok.jpg"), scan, 64, 32).is_ok());
         // The same file with a header claiming 4000x2000, as a doctored or cut-and-patched file has.
-        let e = check_jpeg(Path::new("claims.jpg"), &full, 4000, 2000).unwrap_err().to_string();
+        let e = check_jpeg_data(Path::new("claims.jpg"), scan, 4000, 2000).unwrap_err().to_string();
         assert!(e.contains("claims.jpg") && e.contains("4000x2000") && e.contains("header is wrong"), "{e}");
-        let e = check_jpeg(Path::new("cut.jpg"), &full[..full.len() / 2], 64, 32).unwrap_err().to_string();
+        let e = check_jpeg_complete(Path::new("cut.jpg"), &full[..full.len() / 2]).unwrap_err().to_string();
         assert!(e.contains("truncated"), "{e}");
         // A uniform image at the lowest quality is the most compressible real file: still far
         // above one bit a block.
@@ -199,7 +204,7 @@ mod tests {
             .unwrap();
         let scan = jpeg_scan_bytes(&out).unwrap();
         assert!(scan * 8 >= 2 * 128 * 64, "{scan} bytes for {} blocks", 128 * 64);
-        assert!(check_jpeg(Path::new("flat.jpg"), &out, 1024, 512).is_ok());
+        assert!(check_jpeg_data(Path::new("flat.jpg"), scan, 1024, 512).is_ok());
     }
 
     #[test]

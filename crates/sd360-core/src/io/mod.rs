@@ -49,7 +49,7 @@ pub fn check_writable(path: &Path) -> Result<()> {
     }
     // The very temporary file the writer will make: this also finds a name too long for it.
     let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
-    let prefix = format!(".{name}.");
+    let prefix = temp_prefix(path);
     temp_builder(&prefix)
         .tempfile_in(dir)
         .map(drop)
@@ -66,10 +66,29 @@ pub fn check_writable(path: &Path) -> Result<()> {
 /// makes private 0600 files) so the renamed output has the usual permissions.
 fn temp_builder(prefix: &str) -> tempfile::Builder<'_, 'static> {
     let mut builder = tempfile::Builder::new();
-    builder.prefix(prefix).suffix(".tmp");
+    builder.prefix(prefix).suffix(TEMP_SUFFIX);
     #[cfg(unix)]
     builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
     builder
+}
+
+const TEMP_SUFFIX: &str = ".tmp";
+
+/// The start of the names of `path`'s temporary files: `.<name>.`.
+fn temp_prefix(path: &Path) -> String {
+    format!(".{}.", path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default())
+}
+
+/// Removes the temporary files a writer of `path` has left beside it (a process stopped mid-write).
+pub fn remove_temporaries(path: &Path) {
+    let prefix = temp_prefix(path);
+    let Ok(entries) = std::fs::read_dir(output_dir(path)) else { return };
+    for e in entries.flatten() {
+        let n = e.file_name().to_string_lossy().into_owned();
+        if n.starts_with(&prefix) && n.ends_with(TEMP_SUFFIX) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
 }
 
 /// Like [`write_atomic`] for encoders that need to seek (OpenEXR).
@@ -87,8 +106,7 @@ pub(crate) fn write_atomic_seek(
             ),
         });
     }
-    let name = path.file_name().map(|n| n.to_string_lossy()).unwrap_or_default();
-    let prefix = format!(".{name}.");
+    let prefix = temp_prefix(path);
     let mut tmp = temp_builder(&prefix)
         .tempfile_in(dir)
         .map_err(|e| Error::io(path, e))?;

@@ -194,12 +194,17 @@ impl RigFile {
     }
 }
 
+/// The largest entry of `RᵀR − I`: how far `m` is from an orthogonal matrix.
+pub(crate) fn orthogonality_error(m: DMat3) -> f64 {
+    (m.transpose() * m - DMat3::IDENTITY).to_cols_array().iter().fold(0.0f64, |a, v| a.max(v.abs()))
+}
+
 /// A proper rotation to 1e-6 (files hold printed decimals), or why not.
 fn check_rotation(m: DMat3) -> Result<(), String> {
     if !m.to_cols_array().iter().all(|v| v.is_finite()) {
         return Err("has a value that is not a number".into());
     }
-    let off = (m.transpose() * m - DMat3::IDENTITY).to_cols_array().iter().fold(0.0f64, |a, v| a.max(v.abs()));
+    let off = orthogonality_error(m);
     if off > 1e-6 {
         return Err(format!("is not a rotation (RᵀR differs from I by {off:.2e})"));
     }
