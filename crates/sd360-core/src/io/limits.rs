@@ -60,11 +60,6 @@ pub fn pair_memory_note(width: u64, height: u64) -> Option<String> {
     })
 }
 
-/// Whether a JPEG's markers reach its end-of-image marker (EOI) after the last scan.
-pub fn jpeg_is_complete(bytes: &[u8]) -> bool {
-    jpeg_scan_bytes(bytes).is_some()
-}
-
 /// Refuses a JPEG that cannot hold the image its header claims, from its `scan` bytes of image
 /// data ([`check_jpeg_complete`]). Huffman coding spends at least one bit on every 8x8 block of
 /// the full-resolution component (baseline: a DC code and an end-of-block code; progressive: the
@@ -173,16 +168,16 @@ mod tests {
     #[test]
     fn complete_and_truncated_jpegs() {
         for full in [jpeg(), progressive_skeleton()] {
-            assert!(jpeg_is_complete(&full));
+            assert!(jpeg_scan_bytes(&full).is_some());
             for cut in [full.len() / 2, full.len() - 2, full.len() - 1, 10] {
-                assert!(!jpeg_is_complete(&full[..cut]), "cut at {cut} of {}", full.len());
+                assert!(jpeg_scan_bytes(&full[..cut]).is_none(), "cut at {cut} of {}", full.len());
             }
             // Bytes after the end marker (camera trailers) do not matter.
             let mut trailer = full.clone();
             trailer.extend(b"trailing camera data");
-            assert!(jpeg_is_complete(&trailer));
+            assert!(jpeg_scan_bytes(&trailer).is_some());
         }
-        assert!(!jpeg_is_complete(b"\x89PNG"));
+        assert!(jpeg_scan_bytes(b"\x89PNG").is_none());
     }
 
     #[test]
