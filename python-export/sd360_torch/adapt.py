@@ -54,6 +54,8 @@ class AdaptConfig:
     anchor_weight: float = 0.5
     anchor_inside: float = 0.05
     smooth_weight: float = selfsup.SMOOTHNESS_WEIGHT
+    scales: tuple[int, ...] = (1,)
+    crop_margin: int = 16
     val_every: int = 50
     checkpoint_every: int = 50
     wrap_pad: int = 16
@@ -161,9 +163,11 @@ class Adapter:
 
     def batch(self) -> tuple[torch.Tensor, torch.Tensor]:
         """Random pairs, each yawed by a random number of columns (exact for a vertical baseline)
-        and cropped to `crop_width` columns at full height."""
+        and cropped to `crop_width` columns at full height, plus `crop_margin` columns of context
+        on each side (the model sees them; the loss does not, as a crop's edge has no neighbours)."""
         w = 2 * self.height
-        cw = self.cfg.crop_width if 0 < self.cfg.crop_width < w else w
+        cw = self.cfg.crop_width + 2 * self.cfg.crop_margin
+        cw = cw if 0 < self.cfg.crop_width and cw < w else w
         tops, bottoms = [], []
         for i in self.rng.choice(self.train_idx, size=self.cfg.batch_size):
             t, b = (to_unit(x, self.device) for x in self.pairs[i])
@@ -184,7 +188,10 @@ class Adapter:
         pred = self.predict(self.model, top, bottom)
         with torch.no_grad():
             teach = self.predict(self.teacher, top, bottom)
-        loss, parts = selfsup.selfsup_loss(top, bottom, pred, self.cfg.smooth_weight)
+        if top.shape[-1] < 2 * self.height:
+            m = self.cfg.crop_margin
+            top, bottom, pred, teach = (crop_wrap(x, m) for x in (top, bottom, pred, teach))
+        loss, parts = selfsup.selfsup_loss(top, bottom, pred, self.cfg.smooth_weight, tuple(self.cfg.scales))
         weight = torch.where(parts.pop("mask"), self.cfg.anchor_inside, 1.0)
         anchor = (F.smooth_l1_loss(pred, teach, reduction="none", beta=1.0) * weight).mean()
         total = loss + self.cfg.anchor_weight * anchor

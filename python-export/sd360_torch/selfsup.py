@@ -102,17 +102,35 @@ def _mask(top, bottom, disp, error, inside) -> torch.Tensor:
     return inside & ~occluded(disp) & (error < photometric_error(bottom, top))
 
 
-def selfsup_loss(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
-                 smooth_weight: float = SMOOTHNESS_WEIGHT) -> tuple[torch.Tensor, dict]:
-    """Masked photometric error of the reconstruction plus edge-aware smoothness; with the parts
-    (`photometric`, `smoothness`, `kept`: the fraction of pixels the photometric term used, and
-    `mask`: those pixels)."""
+def _masked_photometric(top, bottom, disp) -> tuple[torch.Tensor, torch.Tensor]:
     warped, inside = warp_bottom_to_top(bottom, disp)
     error = photometric_error(warped, top)
     with torch.no_grad():
         mask = _mask(top, bottom, disp.detach(), error.detach(), inside)
+    return (error * mask).sum() / mask.sum().clamp(min=1), mask
+
+
+def selfsup_loss(top: torch.Tensor, bottom: torch.Tensor, disp: torch.Tensor,
+                 smooth_weight: float = SMOOTHNESS_WEIGHT, scales: tuple[int, ...] = (1,)
+                 ) -> tuple[torch.Tensor, dict]:
+    """Masked photometric error of the reconstruction plus edge-aware smoothness; with the parts
+    (`photometric`, `smoothness`, `kept`: the fraction of pixels the photometric term used, and
+    `mask`: those pixels, at full resolution).
+
+    `scales` > 1 add the same error on images and disparity average-pooled by that factor (the
+    mean over scales is the term). A bilinear warp's gradient sees one row either side, so at full
+    resolution a disparity more than a row off cannot tell which way to move; at a quarter of the
+    resolution the same error in degrees is a quarter of a row. Disparity is in degrees, so the
+    pooled map needs no rescaling."""
+    photo, mask = _masked_photometric(top, bottom, disp)
+    terms = [photo]
+    for s in scales:
+        if s == 1:
+            continue
+        pool = lambda t: F.avg_pool2d(t, s)  # noqa: E731
+        terms.append(_masked_photometric(pool(top), pool(bottom), pool(disp[:, None])[:, 0])[0])
+    photo = torch.stack(terms).mean()
     kept = mask.float().mean()
-    photo = (error * mask).sum() / mask.sum().clamp(min=1)
     smooth = smoothness(disp, top)
     loss = photo + smooth_weight * smooth
     return loss, {"photometric": float(photo.detach()), "smoothness": float(smooth.detach()), "kept": float(kept),

@@ -434,6 +434,8 @@ pub enum BackendArg {
     Gpu,
     /// tract on the CPU.
     Cpu,
+    /// tract on the CPU, every convolution on the direct kernel (no Winograd): to compare.
+    CpuDirect,
 }
 
 impl BackendArg {
@@ -443,6 +445,7 @@ impl BackendArg {
             BackendArg::Auto => Choice::Auto,
             BackendArg::Gpu => Choice::Gpu,
             BackendArg::Cpu => Choice::Cpu,
+            BackendArg::CpuDirect => Choice::CpuDirect,
         }
     }
 }
@@ -454,6 +457,9 @@ pub enum BenchBackend {
     Cpu,
     /// `cpu` with sd360's AVX2 kernels even where the CPU has AVX-512 (what CPUs without it get).
     CpuAvx2,
+    /// `cpu` with every convolution on sd360's direct kernel, none as Winograd F(2, 3) (what
+    /// Winograd gains).
+    CpuDirect,
     /// tract on the CPU with sd360's graph rewrites but tract's own convolutions (what the
     /// kernel gains).
     CpuTractConv,

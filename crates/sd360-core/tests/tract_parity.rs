@@ -30,20 +30,23 @@ fn tract_matches_pytorch_on_the_fixture_model() {
 fn graph_rewrites_fire_on_the_export_and_are_exact() {
     let model = Model::from_path(&fixture("tiny.onnx")).unwrap();
     let input = fixture_input();
-    let run = |rewrite, kernel| {
-        let mut b = TractBackend::with_options(&model, &TractOptions { threads: 2, rewrite, kernel }).unwrap();
+    let run = |rewrite, kernel, winograd| {
+        let mut b = TractBackend::with_options(&model, &TractOptions { threads: 2, rewrite, kernel, winograd }).unwrap();
         let out = b.run(&input).unwrap();
         (b.rewrites().to_vec(), b.describe(), out)
     };
-    let (plain_notes, plain_name, plain) = run(false, None);
+    let (plain_notes, plain_name, plain) = run(false, None, false);
     assert!(plain_notes.is_empty() && plain_name.contains("plain graph"), "{plain_name}");
     // tract's convolutions, and ours on every vector instruction set this CPU has (CI: AVX-512
     // and AVX2)
-    let mut kernels = vec![None];
-    kernels.extend(Isa::supported().into_iter().filter(|i| i.is_vector()).map(Some));
-    for kernel in kernels {
+    // and ours with and without Winograd
+    let mut kernels = vec![(None, false)];
+    for isa in Isa::supported().into_iter().filter(|i| i.is_vector()) {
+        kernels.extend([(Some(isa), false), (Some(isa), true)]);
+    }
+    for (kernel, winograd) in kernels {
         let own_kernel = kernel.is_some();
-        let (notes, name, rewritten) = run(true, kernel);
+        let (notes, name, rewritten) = run(true, kernel, winograd);
         assert!(notes.iter().any(|n| n.starts_with("regression")), "{notes:?}");
         assert!(notes.iter().any(|n| n.starts_with("deconvolution: 6 ")), "{notes:?}");
         assert!(notes.iter().any(|n| n.starts_with("cost volume: ")), "{notes:?}");
@@ -51,18 +54,22 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
         let direct = notes.iter().find(|n| n.starts_with("direct convolution: "));
         assert_eq!(direct.is_some(), own_kernel, "{notes:?}");
         if let Some(isa) = kernel {
-            assert!(direct.unwrap().contains(&format!("sd360's {isa} kernel")), "{notes:?}");
+            let note = direct.unwrap();
+            assert!(note.contains(&format!("sd360's {isa} kernel")), "{notes:?}");
+            // the tiny model's 3x3(x3) convolutions of 8 or more output channels
+            assert_eq!(note.contains(" 0 of them as Winograd"), !winograd, "{note}");
         }
         let expected = if own_kernel { "5 exact graph rewrites" } else { "4 exact graph rewrites" };
         assert!(name.contains(expected), "{name}");
         let kernels = kernel.map_or_else(|| "tract's convolutions".to_string(), |isa| format!("sd360's {isa} kernels"));
-        assert!(name.ends_with(&kernels), "{name}");
+        assert!(name.ends_with(&kernels) != winograd, "{name}");
+        assert_eq!(name.ends_with("Winograd F(2, 3) where it applies"), winograd, "{name}");
         // Exact rewrites: only the order of the sums changes (the cost-volume split sums kernel
         // taps before multiplying: cost 2.7e-6, disparity 99.9 % 1.4e-4 deg on tract's
         // convolutions, 4.7e-6 and 3.1e-4 deg on ours; a wrong tap set gives 0.36 and 23 deg).
         let (cmax, c999) = cost_diff(&rewritten.cost, &plain.cost);
         let (dmax, d999, d50) = disparity_diff(&rewritten.disparity, &plain.disparity);
-        eprintln!("rewritten (kernel: {kernel:?}) vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
+        eprintln!("rewritten (kernel: {kernel:?}, winograd {winograd}) vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
         assert!(cmax < 1e-5, "cost differs by {cmax:.2e} of its range");
         assert!(d999 < 5e-4 && dmax < 2e-3, "disparity differs: max {dmax:.2e}, 99.9% {d999:.2e} deg");
         // And against PyTorch, as the plain graph is.

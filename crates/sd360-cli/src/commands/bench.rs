@@ -50,7 +50,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     }
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
+        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuDirect | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
         BenchBackend::Sgm => unreachable!("handled above"),
@@ -187,15 +187,16 @@ fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Resul
 }
 
 /// `cpu` is tract with our graph rewrites and kernels, `cpu-avx2` the same on the AVX2 kernels,
-/// `cpu-tract-conv` the rewrites on tract's convolutions, `cpu-plain` the export as it is.
+/// `cpu-direct` without Winograd, `cpu-tract-conv` the rewrites on tract's convolutions,
+/// `cpu-plain` the export as it is.
 fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
     use backend::tract::{Isa, TractOptions};
     let kernel = match a.backend {
-        BenchBackend::Cpu => TractOptions::default().kernel,
+        BenchBackend::Cpu | BenchBackend::CpuDirect => TractOptions::default().kernel,
         BenchBackend::CpuAvx2 => Some(Isa::Avx2),
         _ => None,
     };
-    TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain, kernel }
+    TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain, kernel, winograd: a.backend != BenchBackend::CpuDirect }
 }
 
 /// One more run of a freshly planned tract backend (after the memory peaks were read), timing
@@ -280,6 +281,7 @@ fn backend_name(b: BenchBackend) -> &'static str {
     match b {
         BenchBackend::Cpu => "cpu",
         BenchBackend::CpuAvx2 => "cpu-avx2",
+        BenchBackend::CpuDirect => "cpu-direct",
         BenchBackend::CpuTractConv => "cpu-tract-conv",
         BenchBackend::CpuPlain => "cpu-plain",
         BenchBackend::Gpu => "gpu",

@@ -35,6 +35,9 @@ pub enum Choice {
     Gpu,
     /// tract on the CPU.
     Cpu,
+    /// tract on the CPU with every convolution on sd360's direct kernel, none as Winograd
+    /// F(2, 3): the reference the faster path is compared with.
+    CpuDirect,
 }
 
 /// A backend for `model` as `choice` asks, and, when `Auto` had to fall back, why (for stderr).
@@ -56,7 +59,7 @@ pub fn open(model: &crate::model::Model, choice: Choice, threads: usize) -> Resu
                 }
                 Err(e) => return Err(e),
             },
-            Choice::Cpu => {}
+            Choice::Cpu | Choice::CpuDirect => {}
         }
     }
     #[cfg(not(feature = "wgpu"))]
@@ -65,7 +68,8 @@ pub fn open(model: &crate::model::Model, choice: Choice, threads: usize) -> Resu
     }
     #[cfg(feature = "tract")]
     {
-        Ok((Box::new(tract::TractBackend::new(model, threads)?), None))
+        let options = tract::TractOptions { threads, winograd: choice != Choice::CpuDirect, ..Default::default() };
+        Ok((Box::new(tract::TractBackend::with_options(model, &options)?), None))
     }
     #[cfg(not(feature = "tract"))]
     Err(crate::Error::Invalid("this build has no CPU backend (cargo feature `tract`)".into()))

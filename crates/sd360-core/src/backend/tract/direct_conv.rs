@@ -22,6 +22,7 @@ use tract_onnx::tract_hir::internal::*;
 
 use super::direct_conv_kernel::{DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_ROW_TAPS};
 use super::isa::Isa;
+use super::winograd::Winograd;
 use super::rewrite::{attr, attr_float, attr_int, attr_ints, attr_string, initializer_f32, node, single_use, Deconv3};
 
 /// The ONNX op type of the fused node (not a standard op: only our loader knows it).
@@ -38,9 +39,20 @@ pub fn register(onnx: &mut tract_onnx::model::Onnx) {
 
 /// Fuses every eligible convolution (with its BatchNormalization and ReLU) into a node that runs
 /// on `isa` (a vector one: elsewhere tract's convolution is faster than the portable loops);
-/// returns how many.
-pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa) -> usize {
-    replace_nodes(g, fuse, isa)
+/// returns how many, and how many of them run as Winograd convolutions (`winograd`: those that
+/// [`Winograd::fits`], recorded in the node's `algorithm` attribute).
+pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa, winograd: bool) -> (usize, usize) {
+    let n = replace_nodes(g, |g, i| fuse(g, i, winograd), isa);
+    let w = g.node.iter().filter(|nd| nd.op_type == OP_TYPE && algorithm(nd).ok() == Some(WINOGRAD)).count();
+    (n, w)
+}
+
+/// The `algorithm` attribute's value for a Winograd convolution (the direct kernel's is `direct`,
+/// also when the attribute is missing).
+pub const WINOGRAD: &str = "winograd";
+
+fn algorithm(nd: &pb::NodeProto) -> TractResult<&str> {
+    Ok(nd.get_attr_opt::<&str>("algorithm")?.unwrap_or("direct"))
 }
 
 /// The attribute that names a fused node's instruction set.
@@ -60,7 +72,7 @@ pub(super) fn node_isa(nd: &pb::NodeProto) -> TractResult<Isa> {
 
 /// Replaces every node `fuse` accepts (and the nodes it absorbs) by its fused node on `isa`;
 /// returns how many.
-fn replace_nodes(g: &mut pb::GraphProto, fuse: fn(&pb::GraphProto, usize) -> Option<Fused>, isa: Isa) -> usize {
+fn replace_nodes(g: &mut pb::GraphProto, fuse: impl Fn(&pb::GraphProto, usize) -> Option<Fused>, isa: Isa) -> usize {
     let mut fused = Vec::new();
     for i in 0..g.node.len() {
         if let Some(mut f) = fuse(g, i) {
@@ -95,7 +107,7 @@ struct Fused {
     node: pb::NodeProto,
 }
 
-fn fuse(g: &pb::GraphProto, i: usize) -> Option<Fused> {
+fn fuse(g: &pb::GraphProto, i: usize, winograd: bool) -> Option<Fused> {
     let nd = &g.node[i];
     if nd.op_type != "Conv" || nd.input.len() < 2 || nd.output.len() != 1 {
         return None;
@@ -132,7 +144,7 @@ fn fuse(g: &pb::GraphProto, i: usize) -> Option<Fused> {
     let tail = Epilogue::after(g, &nd.output[0], c_out);
     let conv = DirectConv::new(&weight, c_out, c_in, kernel, pad_begin, pad_end, dilation, bias.clone(), tail.scale.clone(), tail.shift.clone(), tail.relu);
     conv.and_then(|c| c.strided(stride)).ok()?; // the kernel's own checks, before the graph commits to it
-    let attrs = vec![
+    let mut attrs = vec![
         attr_ints("kernel_shape", &as_i64(&wdims)),
         attr_ints("pads", &as_i64(&[pad_begin, pad_end].concat())),
         attr_ints("dilations", &as_i64(&dilation)),
@@ -140,6 +152,11 @@ fn fuse(g: &pb::GraphProto, i: usize) -> Option<Fused> {
         attr_float("weight", &weight),
         attr_float("bias", &bias),
     ];
+    // The cost model: F(2, 3) needs 8/27 (2-D 4/9) of the products wherever it applies; only the
+    // 1-channel heads, which fill a fraction of the product's channel block, stay direct.
+    if winograd && Winograd::fits(c_out, kernel, pad_begin, pad_end, dilation, stride) {
+        attrs.push(attr_string("algorithm", WINOGRAD));
+    }
     Some(tail.into_fused(i, nd, OP_TYPE, attrs))
 }
 
@@ -238,6 +255,20 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
     let kernel = if spatial == 2 { [1, wdims[2], wdims[3]] } else { [wdims[2], wdims[3], wdims[4]] };
     let [bias, scale, shift] = epilogue_attrs(nd)?;
     let isa = node_isa(nd)?;
+    let relu = nd.get_attr::<i64>("relu")? != 0;
+    match algorithm(nd)? {
+        "direct" => {}
+        WINOGRAD => {
+            let (p0, p1) = ([pads[0], pads[1], pads[2]], [pads[3], pads[4], pads[5]]);
+            let s = [stride[0], stride[1], stride[2]];
+            ensure!(Winograd::fits(wdims[0], kernel, p0, p1, [dilation[0], dilation[1], dilation[2]], s), "{OP_TYPE} {}: Winograd for a convolution it does not compute", nd.name);
+            let conv = Winograd::new(nd.get_attr_slice::<f32>("weight")?, wdims[0], wdims[1], kernel[0] == 3, bias, scale, shift, relu)
+                .and_then(|c| c.with_isa(isa))
+                .map_err(|m| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
+            return Ok((expand(DirectConvOp { kernel: Arc::new(Kernel::Winograd(conv)), spatial }), vec![]));
+        }
+        other => bail!("{OP_TYPE} {}: unknown algorithm {other:?}", nd.name),
+    }
     let conv = DirectConv::new(
         nd.get_attr_slice::<f32>("weight")?,
         wdims[0],
@@ -249,7 +280,7 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
         bias,
         scale,
         shift,
-        nd.get_attr::<i64>("relu")? != 0,
+        relu,
     )
     .and_then(|c| c.strided([stride[0], stride[1], stride[2]]))
     .and_then(|c| c.with_isa(isa))
@@ -290,6 +321,7 @@ pub(super) fn with_plan_pool<R>(f: impl FnOnce(Option<&rayon::ThreadPool>) -> R)
 enum Kernel {
     Conv(DirectConv),
     Deconv(DirectDeconv),
+    Winograd(Winograd),
 }
 
 impl Kernel {
@@ -297,6 +329,7 @@ impl Kernel {
         match self {
             Kernel::Conv(c) => (c.c_in, c.c_out),
             Kernel::Deconv(d) => (d.c_in, d.c_out),
+            Kernel::Winograd(c) => (c.c_in, c.c_out),
         }
     }
 
@@ -304,6 +337,7 @@ impl Kernel {
         match self {
             Kernel::Conv(c) => c.output_dims(input),
             Kernel::Deconv(d) => d.output_dims(input),
+            Kernel::Winograd(c) => c.output_dims(input),
         }
     }
 
@@ -311,6 +345,7 @@ impl Kernel {
         match self {
             Kernel::Conv(c) => c.macs(input),
             Kernel::Deconv(d) => d.macs(input),
+            Kernel::Winograd(c) => c.macs(input),
         }
     }
 
@@ -318,12 +353,13 @@ impl Kernel {
         match self {
             Kernel::Conv(c) => c.run(x, input, y, pool),
             Kernel::Deconv(d) => d.run(x, input, y, pool),
+            Kernel::Winograd(c) => c.run(x, input, y, pool),
         }
     }
 
     fn op_type(&self) -> &'static str {
         match self {
-            Kernel::Conv(_) => OP_TYPE,
+            Kernel::Conv(_) | Kernel::Winograd(_) => OP_TYPE,
             Kernel::Deconv(_) => DECONV_OP_TYPE,
         }
     }
@@ -395,6 +431,7 @@ impl Op for DirectConvOp {
         Ok(vec![match &*self.kernel {
             Kernel::Conv(c) => format!("{}->{} kernel {:?} stride {:?} dilation {:?} relu {}", c.c_in, c.c_out, c.kernel, c.stride, c.dilation, c.relu),
             Kernel::Deconv(d) => format!("{}->{} transposed, stride 2, output padding {:?}", d.c_in, d.c_out, d.output_padding),
+            Kernel::Winograd(c) => format!("{}->{} kernel {} Winograd F(2, 3), relu {}", c.c_in, c.c_out, if c.three_d { "3x3x3" } else { "3x3" }, c.relu),
         }])
     }
 

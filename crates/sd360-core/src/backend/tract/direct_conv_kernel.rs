@@ -602,7 +602,7 @@ impl SharedOut {
 
 /// Lanes `[lo, hi)` of a `width`-lane vector whose first element sits at column `start` (may be
 /// negative) of a row of `limit` columns.
-fn lane_range(start: isize, limit: usize, width: isize) -> (usize, usize) {
+pub(super) fn lane_range(start: isize, limit: usize, width: isize) -> (usize, usize) {
     let lo = (-start).clamp(0, width);
     let hi = (limit as isize - start).clamp(0, width);
     if hi <= lo { (0, 0) } else { (lo as usize, hi as usize) }

@@ -7,6 +7,7 @@ mod direct_regression;
 pub mod isa;
 pub mod rewrite;
 mod schedule;
+mod winograd;
 
 use super::{Backend, NetworkOutput};
 pub use isa::Isa;
@@ -31,6 +32,7 @@ pub struct TractBackend {
     rewrites: Vec<String>,
     /// The instruction set of sd360's kernels in the graph (`None`: tract's convolutions).
     kernel: Option<Isa>,
+    winograd: bool,
 }
 
 /// One node's share of a profiled run.
@@ -65,11 +67,14 @@ pub struct TractOptions {
     /// (the CPU must have it). Default: the best this CPU has, AVX-512 or AVX2; `None` (the
     /// default on other CPUs): tract's convolutions, also to compare with them.
     pub kernel: Option<Isa>,
+    /// With `kernel`: the stride-1 3x3(x3) convolutions as Winograd F(2, 3) (on by default; off
+    /// to compare with the direct kernel).
+    pub winograd: bool,
 }
 
 impl Default for TractOptions {
     fn default() -> Self {
-        Self { threads: 0, rewrite: true, kernel: Some(Isa::detect()).filter(|i| i.is_vector()) }
+        Self { threads: 0, rewrite: true, kernel: Some(Isa::detect()).filter(|i| i.is_vector()), winograd: true }
     }
 }
 
@@ -98,7 +103,7 @@ impl TractBackend {
             if let Some(isa) = options.kernel {
                 isa.require().map_err(|m| Error::Invalid(format!("sd360's {isa} kernel: {m}")))?;
             }
-            rewrite::apply(&mut proto, options.kernel).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
+            rewrite::apply(&mut proto, options.kernel, options.winograd).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
         } else {
             Vec::new()
         };
@@ -141,7 +146,8 @@ impl TractBackend {
             .into_runnable_with_options(&run_options)
             .map_err(|e| fail("cannot plan the graph", e))?;
         let kernel = options.kernel.filter(|_| options.rewrite);
-        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites, kernel })
+        let winograd = options.winograd && kernel.is_some();
+        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites, kernel, winograd })
     }
 
     fn inputs(&self, input: &NetworkInput) -> Result<TVec<TValue>> {
@@ -245,6 +251,7 @@ impl Backend for TractBackend {
             n => format!("{n} exact graph rewrites"),
         };
         let kernels = self.kernel.map_or_else(|| "tract's convolutions".to_string(), |isa| format!("sd360's {isa} kernels"));
+        let kernels = if self.winograd { format!("{kernels}, Winograd F(2, 3) where it applies") } else { kernels };
         format!("tract {TRACT_VERSION} on the CPU, {} threads, {rewrites}, {kernels}", self.threads)
     }
 

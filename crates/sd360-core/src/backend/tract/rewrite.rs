@@ -48,7 +48,7 @@ const SPATIAL: [&str; 3] = ["d", "h", "w"];
 /// Applies every rewrite; returns a line per rewrite that fired. `kernel`: fuse convolutions and
 /// the regression into sd360's kernels on that instruction set (a vector one the CPU runs:
 /// [`super::direct_conv`]); `None`: tract's convolutions.
-pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>) -> Result<Vec<String>, String> {
+pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: bool) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
     let mut applied = Vec::new();
     if let Some(isa) = kernel {
@@ -74,9 +74,9 @@ pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>) -> Result<Vec<Stri
     }
     // last: the convolutions the rewrites above made are candidates too
     if let Some(isa) = kernel {
-        let n = super::direct_conv::direct_convs(graph, isa);
+        let (n, w) = super::direct_conv::direct_convs(graph, isa, winograd);
         if n > 0 {
-            applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's {isa} kernel"));
+            applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's {isa} kernel, {w} of them as Winograd F(2, 3)"));
         }
     }
     let n = super::schedule::side_branches_first(graph);

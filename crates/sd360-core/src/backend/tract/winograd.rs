@@ -1,0 +1,810 @@
+//! Winograd F(2x2x2, 3x3x3) and F(2x2, 3x3) for the stride-1, pad-1, undilated 3x3(x3)
+//! convolutions, the bulk of the network's multiply-adds (issue 19).
+//!
+//! Per axis, F(2, 3) computes two outputs of a 3-tap filter from four inputs with four products
+//! instead of six: `y = Aᵀ [(G g) ⊙ (Bᵀ d)]`. Nested over three axes, a 2x2x2 block of outputs
+//! takes 64 products per input and output channel instead of 216 (2-D: 16 instead of 36). The
+//! products of all input channels for one of the 64 (16) transform positions `ξ` are a small
+//! matrix product, `M[ξ][co][tile] = Σ_ci U[ξ][ci][co] · V[ξ][ci][tile]`, which runs as the direct
+//! kernel's tiles do: tiles in the vector lanes, 8 (AVX2: 4) output channels broadcast.
+//!
+//! Nothing large is stored: one task takes one row of tiles (two output planes by two output
+//! rows; one plane in 2-D) and up to three vectors of tiles along it, transforms its input into
+//! a scratch buffer of `ξ · c_in · tiles` values, multiplies, and transforms each output channel
+//! back straight into the output with the BatchNorm/ReLU epilogue. The weights are transformed
+//! once, when the node is built.
+//!
+//! Numbers: F(2, 3)'s transforms have only 0, ±1 and ±½ entries, so the result differs from the
+//! direct kernel's by float rounding (relative 1e-6 on the network's layers, see the tests).
+
+use std::cell::RefCell;
+
+use super::direct_conv_kernel::{lane_range, CO_BLOCK};
+use super::isa::Isa;
+
+/// Tile vectors one task computes at most (3 x 16 tiles: 96 output columns on AVX-512).
+const MAX_VECTORS: usize = 3;
+
+/// A stride-1, pad-1 3x3x3 (or 2-D 3x3) convolution with Winograd-transformed weights and the
+/// direct kernel's per-channel epilogue `relu?((acc + bias) * scale + shift)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Winograd {
+    pub c_in: usize,
+    pub c_out: usize,
+    /// 3-D (3x3x3 kernel) or 2-D (a 1x3x3 kernel, depth 1 untouched).
+    pub three_d: bool,
+    pub relu: bool,
+    /// `[ceil(c_out / 8)][ξ][c_in][8]` (zeros past `c_out`).
+    u: Vec<f32>,
+    bias: Vec<f32>,
+    scale: Vec<f32>,
+    shift: Vec<f32>,
+    isa: Isa,
+}
+
+/// F(2, 3)'s weight transform `G` (4 x 3).
+const G: [[f32; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+
+impl Winograd {
+    /// Whether a convolution of these parameters is one this kernel computes: stride 1,
+    /// dilation 1, kernel 3x3x3 (pads 1) or 1x3x3 (pads 0, 1, 1), at least 8 output channels (the
+    /// 1-channel classifier ends stay on the direct kernel, whose blocks they fill better).
+    pub fn fits(c_out: usize, kernel: [usize; 3], pad_begin: [usize; 3], pad_end: [usize; 3], dilation: [usize; 3], stride: [usize; 3]) -> bool {
+        let shape = (kernel == [3, 3, 3] && pad_begin == [1, 1, 1] && pad_end == [1, 1, 1])
+            || (kernel == [1, 3, 3] && pad_begin == [0, 1, 1] && pad_end == [0, 1, 1]);
+        shape && dilation == [1, 1, 1] && stride == [1, 1, 1] && c_out >= CO_BLOCK
+    }
+
+    /// `weight` is `[c_out][c_in][kd][3][3]` (ONNX order, kd 3 or 1); the rest as
+    /// [`super::direct_conv_kernel::DirectConv::new`].
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(weight: &[f32], c_out: usize, c_in: usize, three_d: bool, bias: Vec<f32>, scale: Vec<f32>, shift: Vec<f32>, relu: bool) -> Result<Self, String> {
+        let kd = if three_d { 3 } else { 1 };
+        if c_out == 0 || c_in == 0 || weight.len() != c_out * c_in * kd * 9 {
+            return Err(format!("{} weights for {c_in} -> {c_out} channels of a {kd}x3x3 kernel", weight.len()));
+        }
+        if [&bias, &scale, &shift].iter().any(|v| v.len() != c_out) {
+            return Err(format!("bias/scale/shift need {c_out} values"));
+        }
+        let nz = if three_d { 4 } else { 1 };
+        let xis = nz * 16;
+        let gz = |a: usize, k: usize| if three_d { G[a][k] } else { 1.0 };
+        let mut u = vec![0.0f32; c_out.div_ceil(CO_BLOCK) * xis * c_in * CO_BLOCK];
+        for co in 0..c_out {
+            let (block, lane) = (co / CO_BLOCK, co % CO_BLOCK);
+            for ci in 0..c_in {
+                let g = &weight[(co * c_in + ci) * kd * 9..][..kd * 9];
+                for a in 0..nz {
+                    for b in 0..4 {
+                        for e in 0..4 {
+                            let mut s = 0.0f64;
+                            for kz in 0..kd {
+                                for ky in 0..3 {
+                                    for kx in 0..3 {
+                                        s += (gz(a, kz) * G[b][ky] * G[e][kx]) as f64 * g[(kz * 3 + ky) * 3 + kx] as f64;
+                                    }
+                                }
+                            }
+                            let xi = (a * 4 + b) * 4 + e;
+                            u[((block * xis + xi) * c_in + ci) * CO_BLOCK + lane] = s as f32;
+                        }
+                    }
+                }
+            }
+        }
+        Ok(Self { c_in, c_out, three_d, relu, u, bias, scale, shift, isa: Isa::detect() })
+    }
+
+    /// The same convolution on instruction set `isa`.
+    pub fn with_isa(mut self, isa: Isa) -> Result<Self, String> {
+        self.isa = isa.require()?;
+        Ok(self)
+    }
+
+    /// Same size as the input (stride 1, "same" pads); `None` for an empty one.
+    pub fn output_dims(&self, input: [usize; 3]) -> Option<[usize; 3]> {
+        (!input.contains(&0)).then_some(input)
+    }
+
+    /// Multiply-adds of the convolution it replaces (what the profile's rate is counted in).
+    pub fn macs(&self, input: [usize; 3]) -> usize {
+        input.iter().product::<usize>() * self.c_out * self.c_in * if self.three_d { 27 } else { 9 }
+    }
+
+    fn transform_positions(&self) -> usize {
+        if self.three_d { 64 } else { 16 }
+    }
+
+    /// Convolves one image: `x` is `[c_in][input]`, `y` is `[c_out][input]`; every cell is written.
+    pub fn run(&self, x: &[f32], input: [usize; 3], y: &mut [f32], pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
+        let n: usize = input.iter().product();
+        if n == 0 || x.len() != self.c_in * n || y.len() != self.c_out * n {
+            return Err(format!("buffers of {} and {} values for {input:?}", x.len(), y.len()));
+        }
+        let lanes = match self.isa {
+            Isa::Avx512 => 16,
+            Isa::Avx2 | Isa::Portable => 8,
+        };
+        let [d, h, w] = input;
+        let planes = if self.three_d { d.div_ceil(2) } else { d };
+        let rows = h.div_ceil(2);
+        let vectors = w.div_ceil(2).div_ceil(lanes);
+        let chunks = vectors.div_ceil(MAX_VECTORS);
+        let tasks = planes * rows * chunks;
+        let out = SharedOut(y.as_mut_ptr());
+        let task = |t: usize| {
+            // tile rows fastest: the next task reads two of the same four input rows per plane
+            // while they are still in the cache (chunk-fastest read each row twice from memory)
+            let (tz, rest) = (t / (rows * chunks), t % (rows * chunks));
+            let (chunk, ty) = (rest / rows, rest % rows);
+            let first = chunk * MAX_VECTORS;
+            let unit = Unit { input, tz, ty, first_tile: first * lanes, vectors: (vectors - first).min(MAX_VECTORS) };
+            SCRATCH.with(|s| {
+                let mut s = s.borrow_mut();
+                // SAFETY: each task writes the cells of its own tiles only (disjoint planes, rows
+                // and columns), `y` outlives the scope, and `with_isa` checked the CPU runs `isa`.
+                unsafe { self.task(x, unit, out.get(), &mut s) }
+            })
+        };
+        match pool {
+            Some(pool) if pool.current_num_threads() > 1 => {
+                use rayon::prelude::*;
+                pool.install(|| (0..tasks).into_par_iter().for_each(task));
+            }
+            _ => (0..tasks).for_each(task),
+        }
+        Ok(())
+    }
+
+    unsafe fn task(&self, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
+        #[cfg(target_arch = "x86_64")]
+        match self.isa {
+            Isa::Avx512 => return unsafe { avx512::task(self, x, unit, y, scratch) },
+            Isa::Avx2 => return unsafe { avx2::task(self, x, unit, y, scratch) },
+            Isa::Portable => {}
+        }
+        unsafe { portable::task(self, x, unit, y, scratch) }
+    }
+}
+
+/// The kernel for one vector type: the same code compiled for each instruction set, every
+/// function carrying the set's `target_feature` so that the vector operations inline into it.
+macro_rules! kernel {
+    ($module:ident, $vector:ty, $cp:expr $(, #[$attr:meta])*) => {
+        mod $module {
+            use super::*;
+            type S = $vector;
+            /// Output channels per pass of the product.
+            const CP: usize = $cp;
+
+    /// One task on vectors `S`, `CP` output channels per pass of the product.
+        $(#[$attr])*
+    #[inline]
+    pub(super) unsafe fn task(k: &Winograd, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
+        let xis = k.transform_positions();
+        let span = unit.vectors * S::LANES;
+        let (v_len, m_len) = (xis * v_stride(k.c_in, span), xis * m_stride(CP, span));
+        if scratch.len() < v_len + m_len {
+            scratch.resize(v_len + m_len, 0.0);
+        }
+        let (v, m) = scratch.split_at_mut(v_len);
+        unsafe {
+            input_transform(k, x, unit, v);
+            for block in 0..k.c_out.div_ceil(CO_BLOCK) {
+                for pass in 0..CO_BLOCK / CP {
+                    let co0 = block * CO_BLOCK + pass * CP;
+                    if co0 >= k.c_out {
+                        break;
+                    }
+                    let u = &k.u[(block * xis * k.c_in) * CO_BLOCK + pass * CP..];
+                    match unit.vectors {
+                        1 => product::<1>(k, v, u, m, span),
+                        2 => product::<2>(k, v, u, m, span),
+                        _ => product::<3>(k, v, u, m, span),
+                    }
+                    for c in 0..CP.min(k.c_out - co0) {
+                        output_transform(k, m, c, CP, co0 + c, unit, y);
+                    }
+                }
+            }
+        }
+    }
+
+    /// `V[ξ][ci][tile]` of the unit's tiles: `Bᵀ d B` per axis of each tile's 4x4x4 (2-D: 1x4x4)
+    /// input block, zero outside the volume.
+        $(#[$attr])*
+    #[inline]
+    unsafe fn input_transform(k: &Winograd, x: &[f32], unit: Unit, v: &mut [f32]) {
+        let [d, h, w] = unit.input;
+        let nz = if k.three_d { 4 } else { 1 };
+        let span = unit.vectors * S::LANES;
+        let chan = d * h * w;
+        for ci in 0..k.c_in {
+            let xc = x.as_ptr().wrapping_add(ci * chan);
+            for vec in 0..unit.vectors {
+                // t[a][b][e]: a input planes, b input rows, e positions along the row after Bᵀ
+                let mut t = [[[unsafe { S::zero() }; 4]; 4]; 4];
+                let col0 = 2 * (unit.first_tile + vec * S::LANES) as isize - 1;
+                // which of the 2·LANES columns each shifted load reads: the same for every row
+                let cols: [<S as Simd>::Cols; 4] = std::array::from_fn(|j| unsafe { S::cols(col0 + j as isize, w) });
+                for (a, plane) in t.iter_mut().enumerate().take(nz) {
+                    let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
+                    if z < 0 || z >= d as isize {
+                        continue;
+                    }
+                    for (b, row) in plane.iter_mut().enumerate() {
+                        let r = (2 * unit.ty + b) as isize - 1;
+                        if r < 0 || r >= h as isize {
+                            continue;
+                        }
+                        let p = xc.wrapping_add((z as usize * h + r as usize) * w);
+                        let q: [S; 4] = std::array::from_fn(|j| unsafe { S::load_even(p, col0 + j as isize, cols[j]) });
+                        *row = bt(q);
+                    }
+                }
+                // along rows, then planes
+                for plane in t.iter_mut().take(nz) {
+                    for e in 0..4 {
+                        let col = bt([plane[0][e], plane[1][e], plane[2][e], plane[3][e]]);
+                        for b in 0..4 {
+                            plane[b][e] = col[b];
+                        }
+                    }
+                }
+                if k.three_d {
+                    for b in 0..4 {
+                        for e in 0..4 {
+                            let line = bt([t[0][b][e], t[1][b][e], t[2][b][e], t[3][b][e]]);
+                            for a in 0..4 {
+                                t[a][b][e] = line[a];
+                            }
+                        }
+                    }
+                }
+                for (a, plane) in t.iter().enumerate().take(nz) {
+                    for (b, row) in plane.iter().enumerate() {
+                        for (e, val) in row.iter().enumerate() {
+                            let xi = (a * 4 + b) * 4 + e;
+                            unsafe { val.store(v.as_mut_ptr().add(xi * v_stride(k.c_in, span) + ci * span + vec * S::LANES)) };
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// `M[ξ][c][tile] = Σ_ci U[ξ][ci][c] · V[ξ][ci][tile]` for `CP` channels; `u` starts at the
+    /// pass's first channel in its block's `[ξ][c_in][8]` weights.
+        $(#[$attr])*
+    #[inline]
+    unsafe fn product<const NV: usize>(k: &Winograd, v: &[f32], u: &[f32], m: &mut [f32], span: usize) {
+        let xis = k.transform_positions();
+        for xi in 0..xis {
+            let mut acc = [[unsafe { S::zero() }; CP]; NV];
+            let vx = v.as_ptr().wrapping_add(xi * v_stride(k.c_in, span));
+            let ux = u.as_ptr().wrapping_add(xi * k.c_in * CO_BLOCK);
+            for ci in 0..k.c_in {
+                let vp = vx.wrapping_add(ci * span);
+                let up = ux.wrapping_add(ci * CO_BLOCK);
+                let xs: [S; NV] = std::array::from_fn(|k| unsafe { S::load(vp.add(k * S::LANES)) });
+                for c in 0..CP {
+                    let wv = unsafe { S::splat(*up.add(c)) };
+                    for k in 0..NV {
+                        acc[k][c] = unsafe { xs[k].mul_add(wv, acc[k][c]) };
+                    }
+                }
+            }
+            let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
+            for (k, row) in acc.iter().enumerate() {
+                for (c, a) in row.iter().enumerate() {
+                    unsafe { a.store(mx.add(c * span + k * S::LANES)) };
+                }
+            }
+        }
+    }
+
+    /// Output channel `co` (row `c` of the pass's `M`) of the unit's tiles: `Aᵀ M A` per axis,
+    /// the epilogue, and the cells inside the volume written.
+        $(#[$attr])*
+    #[inline]
+    unsafe fn output_transform(k: &Winograd, m: &[f32], c: usize, cp: usize, co: usize, unit: Unit, y: *mut f32) {
+        let [d, h, w] = unit.input;
+        let nz = if k.three_d { 4 } else { 1 };
+        let span = unit.vectors * S::LANES;
+        let (bias, scale, shift) = unsafe { (S::splat(k.bias[co]), S::splat(k.scale[co]), S::splat(k.shift[co])) };
+        let yc = y.wrapping_add(co * d * h * w);
+        for vec in 0..unit.vectors {
+            let at = |xi: usize| unsafe { S::load(m.as_ptr().add(xi * m_stride(cp, span) + c * span + vec * S::LANES)) };
+            // o[a][i][j]: after Aᵀ along the row (j: even or odd column) and the rows (i)
+            let mut o = [[[unsafe { S::zero() }; 2]; 2]; 4];
+            for (a, plane) in o.iter_mut().enumerate().take(nz) {
+                let mut rows = [[unsafe { S::zero() }; 2]; 4];
+                for (b, row) in rows.iter_mut().enumerate() {
+                    let base = (a * 4 + b) * 4;
+                    *row = at_(at(base), at(base + 1), at(base + 2), at(base + 3));
+                }
+                for j in 0..2 {
+                    let col = at_(rows[0][j], rows[1][j], rows[2][j], rows[3][j]);
+                    plane[0][j] = col[0];
+                    plane[1][j] = col[1];
+                }
+            }
+            let out_planes: &[usize] = if k.three_d { &[0, 1] } else { &[0] };
+            let col0 = 2 * (unit.first_tile + vec * S::LANES);
+            let cols = unsafe { S::cols(col0 as isize, w) };
+            for &oz in out_planes {
+                let z = if k.three_d { 2 * unit.tz + oz } else { unit.tz };
+                if z >= d {
+                    continue;
+                }
+                for oy in 0..2 {
+                    let r = 2 * unit.ty + oy;
+                    if r >= h {
+                        continue;
+                    }
+                    let [even, odd] = [0, 1].map(|j| {
+                        let s = if k.three_d { at_(o[0][oy][j], o[1][oy][j], o[2][oy][j], o[3][oy][j])[oz] } else { o[0][oy][j] };
+                        let mut r = unsafe { s.add(bias).mul_add(scale, shift) };
+                        if k.relu {
+                            r = unsafe { r.max(S::zero()) };
+                        }
+                        r
+                    });
+                    unsafe { S::store_pair(yc.wrapping_add((z * h + r) * w), col0, cols, even, odd) };
+                }
+            }
+        }
+    }
+
+    /// `Bᵀ q` of F(2, 3).
+    $(#[$attr])*
+    #[inline]
+    unsafe fn bt(q: [S; 4]) -> [S; 4] {
+        unsafe { [q[0].sub(q[2]), q[1].add(q[2]), q[2].sub(q[1]), q[1].sub(q[3])] }
+    }
+
+    /// `Aᵀ m` of F(2, 3).
+    $(#[$attr])*
+    #[inline]
+    unsafe fn at_(m0: S, m1: S, m2: S, m3: S) -> [S; 2] {
+        unsafe { [m0.add(m1).add(m2), m1.sub(m2).sub(m3)] }
+    }
+        }
+    };
+}
+
+kernel!(portable, Portable, 8);
+#[cfg(target_arch = "x86_64")]
+kernel!(avx512, Avx512, 8, #[target_feature(enable = "avx512f")]);
+#[cfg(target_arch = "x86_64")]
+kernel!(avx2, Avx2, 4, #[target_feature(enable = "avx2,fma")]);
+
+/// Floats between the transformed input of two transform positions `ξ`, and between their
+/// products: a cache line more than the data, since the input transform writes all 64 positions
+/// of one channel and the output transform reads all 64 of one: at the plain strides (powers of
+/// two times 3) those fall into a few cache sets and evict each other (the input transform took
+/// 60 % of the time that way).
+fn v_stride(c_in: usize, span: usize) -> usize {
+    c_in * span + SKEW
+}
+
+fn m_stride(cp: usize, span: usize) -> usize {
+    cp * span + SKEW
+}
+
+const SKEW: usize = 16;
+
+/// Which tiles one task computes.
+#[derive(Debug, Clone, Copy)]
+struct Unit {
+    input: [usize; 3],
+    /// Tile plane (2-D: the plane itself) and tile row.
+    tz: usize,
+    ty: usize,
+    /// First tile along the row, and how many vectors of tiles from it.
+    first_tile: usize,
+    vectors: usize,
+}
+
+thread_local! {
+    /// A task's transformed input and products, kept per thread between tasks and runs.
+    static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
+/// The output pointer, shared by the tasks (each writes its own tiles).
+#[derive(Clone, Copy)]
+struct SharedOut(*mut f32);
+// SAFETY: see `Winograd::run`: tasks write disjoint elements.
+unsafe impl Send for SharedOut {}
+unsafe impl Sync for SharedOut {}
+impl SharedOut {
+    fn get(self) -> *mut f32 {
+        self.0
+    }
+}
+
+/// A vector of `LANES` floats, as the transforms and the product use it.
+trait Simd: Copy {
+    const LANES: usize;
+    unsafe fn zero() -> Self;
+    unsafe fn splat(v: f32) -> Self;
+    unsafe fn load(p: *const f32) -> Self;
+    unsafe fn store(self, p: *mut f32);
+    unsafe fn add(self, o: Self) -> Self;
+    unsafe fn sub(self, o: Self) -> Self;
+    /// `self * b + c`.
+    unsafe fn mul_add(self, b: Self, c: Self) -> Self;
+    unsafe fn max(self, o: Self) -> Self;
+    /// Which of the `2 · LANES` columns from `start` lie in a row of `limit` (lane masks).
+    type Cols: Copy;
+    unsafe fn cols(start: isize, limit: usize) -> Self::Cols;
+    /// Lanes `l` hold `row[start + 2 l]`, zero where that column is outside the row (the address
+    /// is then never read); `cols` is `cols(start, row length)`.
+    unsafe fn load_even(row: *const f32, start: isize, cols: Self::Cols) -> Self;
+    /// Writes `even` to columns `start + 2 l` and `odd` to `start + 2 l + 1`, those in the row.
+    unsafe fn store_pair(row: *mut f32, start: usize, cols: Self::Cols, even: Self, odd: Self);
+}
+
+/// Plain loops (CPUs without the vectors; the tests' reference for the algorithm itself).
+#[derive(Clone, Copy)]
+struct Portable([f32; 8]);
+
+impl Simd for Portable {
+    const LANES: usize = 8;
+    type Cols = usize;
+    #[inline(always)]
+    unsafe fn cols(_start: isize, limit: usize) -> usize {
+        limit
+    }
+    #[inline(always)]
+    unsafe fn zero() -> Self {
+        Portable([0.0; 8])
+    }
+    #[inline(always)]
+    unsafe fn splat(v: f32) -> Self {
+        Portable([v; 8])
+    }
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> Self {
+        Portable(std::array::from_fn(|i| unsafe { *p.add(i) }))
+    }
+    #[inline(always)]
+    unsafe fn store(self, p: *mut f32) {
+        for (i, v) in self.0.iter().enumerate() {
+            unsafe { *p.add(i) = *v };
+        }
+    }
+    #[inline(always)]
+    unsafe fn add(self, o: Self) -> Self {
+        Portable(std::array::from_fn(|i| self.0[i] + o.0[i]))
+    }
+    #[inline(always)]
+    unsafe fn sub(self, o: Self) -> Self {
+        Portable(std::array::from_fn(|i| self.0[i] - o.0[i]))
+    }
+    #[inline(always)]
+    unsafe fn mul_add(self, b: Self, c: Self) -> Self {
+        Portable(std::array::from_fn(|i| self.0[i].mul_add(b.0[i], c.0[i])))
+    }
+    #[inline(always)]
+    unsafe fn max(self, o: Self) -> Self {
+        Portable(std::array::from_fn(|i| self.0[i].max(o.0[i])))
+    }
+    #[inline(always)]
+    unsafe fn load_even(row: *const f32, start: isize, limit: usize) -> Self {
+        Portable(std::array::from_fn(|l| {
+            let c = start + 2 * l as isize;
+            if c >= 0 && (c as usize) < limit { unsafe { *row.offset(c) } } else { 0.0 }
+        }))
+    }
+    #[inline(always)]
+    unsafe fn store_pair(row: *mut f32, start: usize, limit: usize, even: Self, odd: Self) {
+        for l in 0..8 {
+            for (k, v) in [even.0[l], odd.0[l]].into_iter().enumerate() {
+                let c = start + 2 * l + k;
+                if c < limit {
+                    unsafe { *row.add(c) = v };
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+use std::arch::x86_64::*;
+
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Avx512(__m512);
+
+/// Lanes `[lo, hi)` as an AVX-512 mask.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn mask16(start: isize, limit: usize) -> __mmask16 {
+    let (lo, hi) = lane_range(start, limit, 16);
+    (((1u32 << hi) - 1) & !((1u32 << lo) - 1)) as __mmask16
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Simd for Avx512 {
+    const LANES: usize = 16;
+    type Cols = [__mmask16; 2];
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn cols(start: isize, limit: usize) -> [__mmask16; 2] {
+        [mask16(start, limit), mask16(start + 16, limit)]
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn zero() -> Self {
+        Avx512(_mm512_setzero_ps())
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn splat(v: f32) -> Self {
+        Avx512(_mm512_set1_ps(v))
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn load(p: *const f32) -> Self {
+        Avx512(unsafe { _mm512_loadu_ps(p) })
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn store(self, p: *mut f32) {
+        unsafe { _mm512_storeu_ps(p, self.0) }
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn add(self, o: Self) -> Self {
+        Avx512(_mm512_add_ps(self.0, o.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn sub(self, o: Self) -> Self {
+        Avx512(_mm512_sub_ps(self.0, o.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn mul_add(self, b: Self, c: Self) -> Self {
+        Avx512(_mm512_fmadd_ps(self.0, b.0, c.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn max(self, o: Self) -> Self {
+        Avx512(_mm512_max_ps(self.0, o.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn load_even(row: *const f32, start: isize, cols: [__mmask16; 2]) -> Self {
+        let p = row.wrapping_offset(start);
+        let lo = unsafe { _mm512_maskz_loadu_ps(cols[0], p) };
+        let hi = unsafe { _mm512_maskz_loadu_ps(cols[1], p.wrapping_add(16)) };
+        let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
+        Avx512(_mm512_permutex2var_ps(lo, even, hi))
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn store_pair(row: *mut f32, start: usize, cols: [__mmask16; 2], even: Self, odd: Self) {
+        let first = _mm512_setr_epi32(0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23);
+        let second = _mm512_setr_epi32(8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31);
+        let p = row.wrapping_add(start);
+        unsafe {
+            _mm512_mask_storeu_ps(p, cols[0], _mm512_permutex2var_ps(even.0, first, odd.0));
+            _mm512_mask_storeu_ps(p.wrapping_add(16), cols[1], _mm512_permutex2var_ps(even.0, second, odd.0));
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[derive(Clone, Copy)]
+struct Avx2(__m256);
+
+/// Lanes `[lo, hi)` as an AVX2 mask, and whether that is all eight.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+#[target_feature(enable = "avx2")]
+unsafe fn mask8(start: isize, limit: usize) -> (__m256i, bool) {
+    let (lo, hi) = lane_range(start, limit, 8);
+    let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let above = _mm256_cmpgt_epi32(lane, _mm256_set1_epi32(lo as i32 - 1));
+    let below = _mm256_cmpgt_epi32(_mm256_set1_epi32(hi as i32), lane);
+    (_mm256_and_si256(above, below), lo == 0 && hi == 8)
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Simd for Avx2 {
+    const LANES: usize = 8;
+    type Cols = [(__m256i, bool); 2];
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn cols(start: isize, limit: usize) -> [(__m256i, bool); 2] {
+        unsafe { [mask8(start, limit), mask8(start + 8, limit)] }
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn zero() -> Self {
+        Avx2(_mm256_setzero_ps())
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn splat(v: f32) -> Self {
+        Avx2(_mm256_set1_ps(v))
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn load(p: *const f32) -> Self {
+        Avx2(unsafe { _mm256_loadu_ps(p) })
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn store(self, p: *mut f32) {
+        unsafe { _mm256_storeu_ps(p, self.0) }
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn add(self, o: Self) -> Self {
+        Avx2(_mm256_add_ps(self.0, o.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn sub(self, o: Self) -> Self {
+        Avx2(_mm256_sub_ps(self.0, o.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn mul_add(self, b: Self, c: Self) -> Self {
+        Avx2(_mm256_fmadd_ps(self.0, b.0, c.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn max(self, o: Self) -> Self {
+        Avx2(_mm256_max_ps(self.0, o.0))
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn load_even(row: *const f32, start: isize, cols: [(__m256i, bool); 2]) -> Self {
+        let p = row.wrapping_offset(start);
+        let ld = |at: *const f32, (m, full): (__m256i, bool)| unsafe { if full { _mm256_loadu_ps(at) } else { _mm256_maskload_ps(at, m) } };
+        let (lo, hi) = (ld(p, cols[0]), ld(p.wrapping_add(8), cols[1]));
+        // lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6, then the 64-bit pairs in order
+        let s = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
+        Avx2(_mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(s))))
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn store_pair(row: *mut f32, start: usize, cols: [(__m256i, bool); 2], even: Self, odd: Self) {
+        let lo = _mm256_unpacklo_ps(even.0, odd.0); // e0 o0 e1 o1 | e4 o4 e5 o5
+        let hi = _mm256_unpackhi_ps(even.0, odd.0); // e2 o2 e3 o3 | e6 o6 e7 o7
+        let first = _mm256_permute2f128_ps::<0x20>(lo, hi);
+        let second = _mm256_permute2f128_ps::<0x31>(lo, hi);
+        let p = row.wrapping_add(start);
+        for (k, v) in [first, second].into_iter().enumerate() {
+            let (m, full) = cols[k];
+            let at = p.wrapping_add(8 * k);
+            unsafe {
+                if full {
+                    _mm256_storeu_ps(at, v)
+                } else {
+                    _mm256_maskstore_ps(at, m, v)
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::direct_conv_kernel::DirectConv;
+    use super::*;
+
+    /// Deterministic values in [-1, 1).
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
+        (0..n)
+            .map(|_| {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
+            })
+            .collect()
+    }
+
+    /// The largest difference from the direct kernel (portable loops: a plain sum over taps),
+    /// relative to the output's largest magnitude, on every instruction set this CPU runs.
+    fn worst_against_direct(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64) -> Vec<(Isa, f32)> {
+        let kernel = if three_d { [3, 3, 3] } else { [1, 3, 3] };
+        let pad = if three_d { [1, 1, 1] } else { [0, 1, 1] };
+        let taps: usize = kernel.iter().product();
+        let weight = values(c_out * c_in * taps, seed);
+        let bias = values(c_out, seed + 1);
+        let scale: Vec<f32> = values(c_out, seed + 2).iter().map(|v| v + 1.5).collect();
+        let shift = values(c_out, seed + 3);
+        let x = values(c_in * input.iter().product::<usize>(), seed + 4);
+        let direct = DirectConv::new(&weight, c_out, c_in, kernel, pad, pad, [1; 3], bias.clone(), scale.clone(), shift.clone(), relu)
+            .unwrap()
+            .with_isa(Isa::Portable)
+            .unwrap();
+        let mut want = vec![0.0; c_out * input.iter().product::<usize>()];
+        direct.run(&x, input, &mut want, None).unwrap();
+        let wino = Winograd::new(&weight, c_out, c_in, three_d, bias, scale, shift, relu).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
+        let peak = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+        Isa::supported()
+            .into_iter()
+            .map(|isa| {
+                let mut got = vec![f32::NAN; want.len()];
+                wino.clone().with_isa(isa).unwrap().run(&x, input, &mut got, Some(&pool)).unwrap();
+                // NaN (a cell no task wrote) wins the fold
+                let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs() / peak).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
+                (isa, worst)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn matches_the_direct_convolution() {
+        // odd and even extents (a last tile half outside), widths below one vector, across the
+        // 3-vector task and its remainder, one plane, channel counts that leave a partial block
+        let cases = [
+            ("3-D 32->32", 32, 32, true, [5, 6, 70], true),
+            ("3-D odd extents", 5, 12, true, [3, 7, 13], false),
+            ("3-D one plane, narrow", 3, 8, true, [1, 2, 3], true),
+            ("3-D wide rows", 4, 16, true, [2, 3, 200], false),
+            ("2-D 64->64", 64, 64, false, [1, 9, 41], true),
+            ("2-D odd", 7, 20, false, [1, 5, 97], false),
+        ];
+        for (what, c_in, c_out, three_d, input, relu) in cases {
+            for (isa, e) in worst_against_direct(c_in, c_out, three_d, input, relu, 17) {
+                eprintln!("{what}: {isa} relative error {e:.2e}");
+                // float sums in another order through transforms with entries 0, ±1, ±½
+                assert!(e < 2e-6 * (c_in as f32).sqrt() * 4.0, "{what}: relative error {e} ({isa})");
+            }
+        }
+    }
+
+    /// `cargo test --release --features tract --lib winograd_speed -- --ignored --nocapture`
+    #[test]
+    #[ignore = "timing, not a test"]
+    fn winograd_speed() {
+        for (c_in, c_out, three_d, input) in [(32, 32, true, [16, 64, 144]), (64, 64, false, [1, 128, 288])] {
+            let kernel = if three_d { [3, 3, 3] } else { [1, 3, 3] };
+            let pad = if three_d { [1, 1, 1] } else { [0, 1, 1] };
+            let taps: usize = kernel.iter().product();
+            let weight = values(c_out * c_in * taps, 1);
+            let ones = vec![1.0; c_out];
+            let zeros = vec![0.0; c_out];
+            let x = values(c_in * input.iter().product::<usize>(), 2);
+            let mut y = vec![0.0; c_out * input.iter().product::<usize>()];
+            let direct = DirectConv::new(&weight, c_out, c_in, kernel, pad, pad, [1; 3], zeros.clone(), ones.clone(), zeros.clone(), true).unwrap();
+            let wino = Winograd::new(&weight, c_out, c_in, three_d, zeros.clone(), ones, zeros, true).unwrap();
+            let gmac = direct.macs(input) as f64 / 1e9;
+            for isa in Isa::supported().into_iter().filter(|i| i.is_vector()) {
+                let (d, w) = (direct.clone().with_isa(isa).unwrap(), wino.clone().with_isa(isa).unwrap());
+                let mut time = |f: &dyn Fn(&mut [f32])| {
+                    f(&mut y);
+                    let t = std::time::Instant::now();
+                    for _ in 0..3 {
+                        f(&mut y);
+                    }
+                    t.elapsed().as_secs_f64() / 3.0
+                };
+                let td = time(&|y| d.run(&x, input, y, None).unwrap());
+                let tw = time(&|y| w.run(&x, input, y, None).unwrap());
+                eprintln!("{c_in}->{c_out} {input:?} {isa}: direct {td:.3} s ({:.0} GMAC/s), winograd {tw:.3} s ({:.0} GMAC/s equivalent), {:.2}x", gmac / td, gmac / tw, td / tw);
+            }
+        }
+    }
+
+    #[test]
+    fn fits_only_stride_1_same_3x3() {
+        assert!(Winograd::fits(32, [3, 3, 3], [1; 3], [1; 3], [1; 3], [1; 3]));
+        assert!(Winograd::fits(8, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1; 3], [1; 3]));
+        assert!(!Winograd::fits(1, [3, 3, 3], [1; 3], [1; 3], [1; 3], [1; 3]), "1-channel heads stay direct");
+        assert!(!Winograd::fits(32, [3, 3, 3], [1; 3], [1; 3], [1; 3], [2, 2, 2]), "stride 2");
+        assert!(!Winograd::fits(32, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 2], [1; 3]), "dilation");
+        assert!(!Winograd::fits(32, [1, 1, 1], [0; 3], [0; 3], [1; 3], [1; 3]), "1x1");
+        assert!(Winograd::new(&[0.0; 10], 8, 1, true, vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap_err().contains("weights"));
+    }
+}

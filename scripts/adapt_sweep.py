@@ -1,0 +1,94 @@
+"""Issue 17's recipe search: one adaptation run (python -m sd360_torch adapt's Adapter) with the
+ground truth watched, which the adaptation itself never reads. Every `--eval-every` steps the
+disparity MAE (degrees, valid truth) of the model being adapted on the first `--eval-pairs` pairs
+of each labelled split, written to `OUT/curve.jsonl`; step 0 is the starting model. Resumes from
+OUT/adapt.pt like the adaptation does.
+   PYTHONPATH=python-export .venv/bin/python scripts/adapt_sweep.py --out runs/sweep/a \\
+       --lr 1e-5 --scales 1 2 4 --steps 300 --eval-every 50"""
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+from PIL import Image
+
+from sd360_torch.adapt import AdaptConfig, Adapter
+
+PAD = 16
+
+
+def load(path: Path) -> torch.Tensor:
+    rgb = np.asarray(Image.open(path).convert("RGB")).transpose(2, 0, 1).copy()
+    return torch.from_numpy(rgb).float()[None] / 255
+
+
+def split_pairs(root: Path, n: int):
+    names = sorted(p.stem for p in (root / "image_up").glob("*.png"))[:n]
+    out = []
+    for name in names:
+        gt = torch.from_numpy(np.load(root / "disp_up" / f"{name}.npy").astype(np.float32))[None]
+        out.append((load(root / "image_up" / f"{name}.png"), load(root / "image_down" / f"{name}.png"), gt))
+    return out
+
+
+@torch.no_grad()
+def mae(adapter: Adapter, pairs) -> float:
+    errs = []
+    for t, b, gt in pairs:
+        pred = adapter.predict(adapter.model, t, b, pad=PAD)
+        valid = (gt > 0) & (gt < 68)
+        errs.append(float((pred - gt).abs()[valid].mean()))
+    return round(float(np.mean(errs)), 4)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--train", default="data/shift256/train")
+    ap.add_argument("--splits", nargs="+", default=["shift=data/shift256/test", "procedural=data/synth256/test"])
+    ap.add_argument("--init", default="models/sd360-default.onnx")
+    ap.add_argument("--steps", type=int, default=300)
+    ap.add_argument("--lr", type=float, default=1e-5)
+    ap.add_argument("--batch-size", type=int, default=2)
+    ap.add_argument("--crop-width", type=int, default=128)
+    ap.add_argument("--anchor-weight", type=float, default=0.5)
+    ap.add_argument("--anchor-inside", type=float, default=0.05)
+    ap.add_argument("--scales", type=int, nargs="+", default=[1])
+    ap.add_argument("--baseline", type=float, default=0.3)
+    ap.add_argument("--eval-every", type=int, default=50)
+    ap.add_argument("--eval-pairs", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=1)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    splits = {k: split_pairs(Path(v), a.eval_pairs) for k, v in (s.split("=", 1) for s in a.splits)}
+    root = Path(a.train)
+    cfg = AdaptConfig(top_dir=str(root / "image_up"), bottom_dir=str(root / "image_down"), init=a.init,
+                      out=a.out, steps=a.steps, lr=a.lr, batch_size=a.batch_size, crop_width=a.crop_width,
+                      anchor_weight=a.anchor_weight, anchor_inside=a.anchor_inside, scales=tuple(a.scales),
+                      baseline=a.baseline, val_every=a.eval_every, checkpoint_every=a.eval_every,
+                      progress=False)
+    ad = Adapter(cfg)
+    ad.resume()
+    curve = Path(a.out) / "curve.jsonl"
+
+    def record() -> None:
+        row = {"step": ad.step, **{k: mae(ad, v) for k, v in splits.items()}}
+        with open(curve, "a") as f:
+            f.write(json.dumps(row) + "\n")
+        print(json.dumps(row), flush=True)
+
+    if ad.step == 0:
+        record()
+    while ad.step < a.steps and not ad.stop:
+        event = ad.train_step()
+        ad.history.append(event)
+        ad.log(event)
+        if ad.step % a.eval_every == 0:
+            ad.save()
+            record()
+
+
+if __name__ == "__main__":
+    main()
