@@ -76,6 +76,8 @@ TRAIN_HELP = {
     "anchor_weight": "weight of the distillation toward the starting model",
     "anchor_inside": "relative distillation weight where the photometric term applies (1 outside)",
     "smooth_weight": "weight of the edge-aware disparity smoothness",
+    "scales": "image scales of the photometric term (1 2 4: also on images pooled by 2 and 4, which see errors of several rows)",
+    "crop_margin": "columns of context either side of a training crop that the model sees and the loss does not",
     "val_every": "photometric ratio of the held-back pairs every K steps",
     "checkpoint_every": "write adapt.pt every K steps",
     "limit": "use only the first N pairs",
@@ -100,6 +102,10 @@ def _add_dataclass_arguments(parser: argparse.ArgumentParser, cls, prefix: str =
                                     action="store_false", help=f"disable: {help_}")
             else:
                 parser.add_argument(flag, dest=name, action="store_true", help=help_)
+            continue
+        if typing.get_origin(hint) is tuple:
+            parser.add_argument(flag, dest=name, type=typing.get_args(hint)[0], nargs="+", default=f.default,
+                                help=f"{help_} (default: {' '.join(map(str, f.default))})")
             continue
         base = next((t for t in typing.get_args(hint) if t is not type(None)), hint)
         default = f"{f.default:.4g}" if isinstance(f.default, float) else f.default

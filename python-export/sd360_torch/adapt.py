@@ -64,6 +64,11 @@ class AdaptConfig:
     device: str = "auto"
     progress: bool = True
 
+    def __post_init__(self):
+        self.scales = tuple(int(x) for x in self.scales)
+        if not self.scales or min(self.scales) < 1:
+            raise ValueError(f"--scales {self.scales}: pooling factors of at least 1")
+
 
 def list_pairs(top_dir: str | Path, bottom_dir: str | Path) -> list[tuple[Path, Path]]:
     """Pairs by file name: every top image needs a bottom image of the same stem."""

@@ -110,3 +110,26 @@ def test_smoothness_wraps_columns_and_ignores_image_edges():
     moved = float(selfsup.smoothness(step.roll(W // 4, dims=-1), img))
     assert at_edge < moved
     assert float(selfsup.smoothness(torch.full((1, H, W), 3.0), img)) == 0.0
+
+
+def test_coarser_scales_pull_a_disparity_rows_off_back_toward_the_truth():
+    # A fine texture (no blur): at full resolution a guess two rows off sees unrelated rows and
+    # the bilinear warp's gradient (one row either side) points the wrong way; on images pooled by
+    # 2 and 4 the same error in degrees is a row or half a row, and the mean over scales points
+    # toward the truth.
+    g = torch.Generator().manual_seed(5)
+    bottom = torch.rand(1, 3, H, W, generator=g)
+    top = shifted(bottom, 8)
+
+    def slope(scales):
+        offset = torch.zeros((), requires_grad=True)
+        disp = torch.full((1, H, W), 10 * ROW_DEG) + offset
+        loss, _ = selfsup.selfsup_loss(top, bottom, disp, smooth_weight=0.0, scales=scales)
+        loss.backward()
+        return float(offset.grad)
+
+    # Too far (10 rows for 8): the loss should fall as the disparity falls (a positive slope).
+    assert slope((1,)) < 0 < slope((1, 2, 4))
+    # At the truth the multi-scale loss is as low as it gets.
+    at = lambda d, s: float(selfsup.selfsup_loss(top, bottom, torch.full((1, H, W), d * ROW_DEG), 0.0, s)[0])  # noqa: E731
+    assert at(8, (1, 2, 4)) < min(at(d, (1, 2, 4)) for d in (5, 6, 7, 9, 10, 11))

@@ -61,6 +61,12 @@ fn fixture_model_through_the_cli_matches_pytorch_on_the_cpu() {
     let (q999, stderr) = fixture_through_the_cli("cpu");
     assert!(q999 < 1e-3, "99.9 % quantile {q999}");
     assert!(stderr.contains("running on tract"), "{stderr}");
+    // on a CPU with our kernels, the 3x3(x3) convolutions run as Winograd unless asked not to
+    let vector = sd360_core::backend::tract::Isa::detect().is_vector();
+    assert_eq!(stderr.contains("Winograd F(2, 3) where it applies"), vector, "{stderr}");
+    let (q999, stderr) = fixture_through_the_cli("cpu-direct");
+    assert!(q999 < 1e-3, "direct kernel: 99.9 % quantile {q999}");
+    assert!(stderr.contains("running on tract") && !stderr.contains("Winograd"), "{stderr}");
 }
 
 #[test]

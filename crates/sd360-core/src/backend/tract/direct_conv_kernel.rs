@@ -620,7 +620,7 @@ unsafe fn lane_mask_avx2(lo: usize, hi: usize) -> std::arch::x86_64::__m256i {
 }
 
 #[cfg(test)]
-mod tests {
+pub(super) mod tests {
     use super::*;
 
     /// A textbook convolution, index by index, as the reference.
@@ -666,7 +666,7 @@ mod tests {
     }
 
     /// Deterministic values in [-1, 1).
-    fn values(n: usize, seed: u64) -> Vec<f32> {
+    pub(in super::super) fn values(n: usize, seed: u64) -> Vec<f32> {
         let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
         (0..n)
             .map(|_| {

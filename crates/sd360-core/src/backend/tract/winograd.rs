@@ -695,21 +695,9 @@ impl Simd for Avx2 {
 
 #[cfg(test)]
 mod tests {
+    use super::super::direct_conv_kernel::tests::values;
     use super::super::direct_conv_kernel::DirectConv;
     use super::*;
-
-    /// Deterministic values in [-1, 1).
-    fn values(n: usize, seed: u64) -> Vec<f32> {
-        let mut s = seed.wrapping_mul(0x9E3779B97F4A7C15) | 1;
-        (0..n)
-            .map(|_| {
-                s ^= s << 13;
-                s ^= s >> 7;
-                s ^= s << 17;
-                (s >> 40) as f32 / (1u64 << 23) as f32 - 1.0
-            })
-            .collect()
-    }
 
     /// The largest difference from the direct kernel (portable loops: a plain sum over taps),
     /// relative to the output's largest magnitude, on every instruction set this CPU runs.
@@ -757,42 +745,8 @@ mod tests {
         ];
         for (what, c_in, c_out, three_d, input, relu) in cases {
             for (isa, e) in worst_against_direct(c_in, c_out, three_d, input, relu, 17) {
-                eprintln!("{what}: {isa} relative error {e:.2e}");
                 // float sums in another order through transforms with entries 0, ±1, ±½
                 assert!(e < 2e-6 * (c_in as f32).sqrt() * 4.0, "{what}: relative error {e} ({isa})");
-            }
-        }
-    }
-
-    /// `cargo test --release --features tract --lib winograd_speed -- --ignored --nocapture`
-    #[test]
-    #[ignore = "timing, not a test"]
-    fn winograd_speed() {
-        for (c_in, c_out, three_d, input) in [(32, 32, true, [16, 64, 144]), (64, 64, false, [1, 128, 288])] {
-            let kernel = if three_d { [3, 3, 3] } else { [1, 3, 3] };
-            let pad = if three_d { [1, 1, 1] } else { [0, 1, 1] };
-            let taps: usize = kernel.iter().product();
-            let weight = values(c_out * c_in * taps, 1);
-            let ones = vec![1.0; c_out];
-            let zeros = vec![0.0; c_out];
-            let x = values(c_in * input.iter().product::<usize>(), 2);
-            let mut y = vec![0.0; c_out * input.iter().product::<usize>()];
-            let direct = DirectConv::new(&weight, c_out, c_in, kernel, pad, pad, [1; 3], zeros.clone(), ones.clone(), zeros.clone(), true).unwrap();
-            let wino = Winograd::new(&weight, c_out, c_in, three_d, zeros.clone(), ones, zeros, true).unwrap();
-            let gmac = direct.macs(input) as f64 / 1e9;
-            for isa in Isa::supported().into_iter().filter(|i| i.is_vector()) {
-                let (d, w) = (direct.clone().with_isa(isa).unwrap(), wino.clone().with_isa(isa).unwrap());
-                let mut time = |f: &dyn Fn(&mut [f32])| {
-                    f(&mut y);
-                    let t = std::time::Instant::now();
-                    for _ in 0..3 {
-                        f(&mut y);
-                    }
-                    t.elapsed().as_secs_f64() / 3.0
-                };
-                let td = time(&|y| d.run(&x, input, y, None).unwrap());
-                let tw = time(&|y| w.run(&x, input, y, None).unwrap());
-                eprintln!("{c_in}->{c_out} {input:?} {isa}: direct {td:.3} s ({:.0} GMAC/s), winograd {tw:.3} s ({:.0} GMAC/s equivalent), {:.2}x", gmac / td, gmac / tw, td / tw);
             }
         }
     }
