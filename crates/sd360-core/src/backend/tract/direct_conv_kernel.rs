@@ -588,14 +588,15 @@ impl Dims {
     }
 }
 
-/// The output pointer, shared by the row tasks (each writes its own rows).
+/// The output pointer, shared by the row tasks (each writes its own rows; Winograd's tasks their
+/// own tiles).
 #[derive(Clone, Copy)]
-struct SharedOut(*mut f32);
-// SAFETY: see `DirectConv::run`: tasks write disjoint elements.
+pub(super) struct SharedOut(pub(super) *mut f32);
+// SAFETY: see `DirectConv::run` and `Winograd::run`: tasks write disjoint elements.
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 impl SharedOut {
-    fn get(self) -> *mut f32 {
+    pub(super) fn get(self) -> *mut f32 {
         self.0
     }
 }

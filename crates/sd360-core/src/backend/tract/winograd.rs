@@ -19,7 +19,7 @@
 
 use std::cell::RefCell;
 
-use super::direct_conv_kernel::{lane_range, CO_BLOCK};
+use super::direct_conv_kernel::{lane_range, SharedOut, CO_BLOCK};
 use super::isa::Isa;
 
 /// Tile vectors one task computes at most (3 x 16 tiles: 96 output columns on AVX-512).
@@ -409,18 +409,6 @@ struct Unit {
 thread_local! {
     /// A task's transformed input and products, kept per thread between tasks and runs.
     static SCRATCH: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
-}
-
-/// The output pointer, shared by the tasks (each writes its own tiles).
-#[derive(Clone, Copy)]
-struct SharedOut(*mut f32);
-// SAFETY: see `Winograd::run`: tasks write disjoint elements.
-unsafe impl Send for SharedOut {}
-unsafe impl Sync for SharedOut {}
-impl SharedOut {
-    fn get(self) -> *mut f32 {
-        self.0
-    }
 }
 
 /// A vector of `LANES` floats, as the transforms and the product use it.
