@@ -177,198 +177,198 @@ macro_rules! kernel {
             /// Output channels per pass of the product.
             const CP: usize = $cp;
 
-    /// One task on vectors `S`, `CP` output channels per pass of the product.
-        $(#[$attr])*
-    #[inline]
-    pub(super) unsafe fn task(k: &Winograd, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
-        let xis = k.transform_positions();
-        let span = unit.vectors * S::LANES;
-        let (v_len, m_len) = (xis * v_stride(k.c_in, span), xis * m_stride(CP, span));
-        if scratch.len() < v_len + m_len {
-            scratch.resize(v_len + m_len, 0.0);
-        }
-        let (v, m) = scratch.split_at_mut(v_len);
-        unsafe {
-            input_transform(k, x, unit, v);
-            for block in 0..k.c_out.div_ceil(CO_BLOCK) {
-                for pass in 0..CO_BLOCK / CP {
-                    let co0 = block * CO_BLOCK + pass * CP;
-                    if co0 >= k.c_out {
-                        break;
-                    }
-                    let u = &k.u[(block * xis * k.c_in) * CO_BLOCK + pass * CP..];
-                    match unit.vectors {
-                        1 => product::<1>(k, v, u, m, span),
-                        2 => product::<2>(k, v, u, m, span),
-                        _ => product::<3>(k, v, u, m, span),
-                    }
-                    for c in 0..CP.min(k.c_out - co0) {
-                        output_transform(k, m, c, CP, co0 + c, unit, y);
-                    }
+            /// One task on vectors `S`, `CP` output channels per pass of the product.
+            $(#[$attr])*
+            #[inline]
+            pub(super) unsafe fn task(k: &Winograd, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
+                let xis = k.transform_positions();
+                let span = unit.vectors * S::LANES;
+                let (v_len, m_len) = (xis * v_stride(k.c_in, span), xis * m_stride(CP, span));
+                if scratch.len() < v_len + m_len {
+                    scratch.resize(v_len + m_len, 0.0);
                 }
-            }
-        }
-    }
-
-    /// `V[ξ][ci][tile]` of the unit's tiles: `Bᵀ d B` per axis of each tile's 4x4x4 (2-D: 1x4x4)
-    /// input block, zero outside the volume.
-        $(#[$attr])*
-    #[inline]
-    unsafe fn input_transform(k: &Winograd, x: &[f32], unit: Unit, v: &mut [f32]) {
-        let [d, h, w] = unit.input;
-        let nz = if k.three_d { 4 } else { 1 };
-        let span = unit.vectors * S::LANES;
-        let chan = d * h * w;
-        for ci in 0..k.c_in {
-            let xc = x.as_ptr().wrapping_add(ci * chan);
-            for vec in 0..unit.vectors {
-                // t[a][b][e]: a input planes, b input rows, e positions along the row after Bᵀ
-                let mut t = [[[unsafe { S::zero() }; 4]; 4]; 4];
-                let col0 = 2 * (unit.first_tile + vec * S::LANES) as isize - 1;
-                // which of the 2·LANES columns each shifted load reads: the same for every row
-                let cols: [<S as Simd>::Cols; 4] = std::array::from_fn(|j| unsafe { S::cols(col0 + j as isize, w) });
-                for (a, plane) in t.iter_mut().enumerate().take(nz) {
-                    let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
-                    if z < 0 || z >= d as isize {
-                        continue;
-                    }
-                    for (b, row) in plane.iter_mut().enumerate() {
-                        let r = (2 * unit.ty + b) as isize - 1;
-                        if r < 0 || r >= h as isize {
-                            continue;
-                        }
-                        let p = xc.wrapping_add((z as usize * h + r as usize) * w);
-                        let q: [S; 4] = std::array::from_fn(|j| unsafe { S::load_even(p, col0 + j as isize, cols[j]) });
-                        *row = bt(q);
-                    }
-                }
-                // along rows, then planes
-                for plane in t.iter_mut().take(nz) {
-                    for e in 0..4 {
-                        let col = bt([plane[0][e], plane[1][e], plane[2][e], plane[3][e]]);
-                        for b in 0..4 {
-                            plane[b][e] = col[b];
-                        }
-                    }
-                }
-                if k.three_d {
-                    for b in 0..4 {
-                        for e in 0..4 {
-                            let line = bt([t[0][b][e], t[1][b][e], t[2][b][e], t[3][b][e]]);
-                            for a in 0..4 {
-                                t[a][b][e] = line[a];
+                let (v, m) = scratch.split_at_mut(v_len);
+                unsafe {
+                    input_transform(k, x, unit, v);
+                    for block in 0..k.c_out.div_ceil(CO_BLOCK) {
+                        for pass in 0..CO_BLOCK / CP {
+                            let co0 = block * CO_BLOCK + pass * CP;
+                            if co0 >= k.c_out {
+                                break;
+                            }
+                            let u = &k.u[(block * xis * k.c_in) * CO_BLOCK + pass * CP..];
+                            match unit.vectors {
+                                1 => product::<1>(k, v, u, m, span),
+                                2 => product::<2>(k, v, u, m, span),
+                                _ => product::<3>(k, v, u, m, span),
+                            }
+                            for c in 0..CP.min(k.c_out - co0) {
+                                output_transform(k, m, c, CP, co0 + c, unit, y);
                             }
                         }
                     }
                 }
-                for (a, plane) in t.iter().enumerate().take(nz) {
-                    for (b, row) in plane.iter().enumerate() {
-                        for (e, val) in row.iter().enumerate() {
-                            let xi = (a * 4 + b) * 4 + e;
-                            unsafe { val.store(v.as_mut_ptr().add(xi * v_stride(k.c_in, span) + ci * span + vec * S::LANES)) };
+            }
+
+            /// `V[ξ][ci][tile]` of the unit's tiles: `Bᵀ d B` per axis of each tile's 4x4x4 (2-D: 1x4x4)
+            /// input block, zero outside the volume.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn input_transform(k: &Winograd, x: &[f32], unit: Unit, v: &mut [f32]) {
+                let [d, h, w] = unit.input;
+                let nz = if k.three_d { 4 } else { 1 };
+                let span = unit.vectors * S::LANES;
+                let chan = d * h * w;
+                for ci in 0..k.c_in {
+                    let xc = x.as_ptr().wrapping_add(ci * chan);
+                    for vec in 0..unit.vectors {
+                        // t[a][b][e]: a input planes, b input rows, e positions along the row after Bᵀ
+                        let mut t = [[[unsafe { S::zero() }; 4]; 4]; 4];
+                        let col0 = 2 * (unit.first_tile + vec * S::LANES) as isize - 1;
+                        // which of the 2·LANES columns each shifted load reads: the same for every row
+                        let cols: [<S as Simd>::Cols; 4] = std::array::from_fn(|j| unsafe { S::cols(col0 + j as isize, w) });
+                        for (a, plane) in t.iter_mut().enumerate().take(nz) {
+                            let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
+                            if z < 0 || z >= d as isize {
+                                continue;
+                            }
+                            for (b, row) in plane.iter_mut().enumerate() {
+                                let r = (2 * unit.ty + b) as isize - 1;
+                                if r < 0 || r >= h as isize {
+                                    continue;
+                                }
+                                let p = xc.wrapping_add((z as usize * h + r as usize) * w);
+                                let q: [S; 4] = std::array::from_fn(|j| unsafe { S::load_even(p, col0 + j as isize, cols[j]) });
+                                *row = bt(q);
+                            }
+                        }
+                        // along rows, then planes
+                        for plane in t.iter_mut().take(nz) {
+                            for e in 0..4 {
+                                let col = bt([plane[0][e], plane[1][e], plane[2][e], plane[3][e]]);
+                                for b in 0..4 {
+                                    plane[b][e] = col[b];
+                                }
+                            }
+                        }
+                        if k.three_d {
+                            for b in 0..4 {
+                                for e in 0..4 {
+                                    let line = bt([t[0][b][e], t[1][b][e], t[2][b][e], t[3][b][e]]);
+                                    for a in 0..4 {
+                                        t[a][b][e] = line[a];
+                                    }
+                                }
+                            }
+                        }
+                        for (a, plane) in t.iter().enumerate().take(nz) {
+                            for (b, row) in plane.iter().enumerate() {
+                                for (e, val) in row.iter().enumerate() {
+                                    let xi = (a * 4 + b) * 4 + e;
+                                    unsafe { val.store(v.as_mut_ptr().add(xi * v_stride(k.c_in, span) + ci * span + vec * S::LANES)) };
+                                }
+                            }
                         }
                     }
                 }
             }
-        }
-    }
 
-    /// `M[ξ][c][tile] = Σ_ci U[ξ][ci][c] · V[ξ][ci][tile]` for `CP` channels; `u` starts at the
-    /// pass's first channel in its block's `[ξ][c_in][8]` weights.
-        $(#[$attr])*
-    #[inline]
-    unsafe fn product<const NV: usize>(k: &Winograd, v: &[f32], u: &[f32], m: &mut [f32], span: usize) {
-        let xis = k.transform_positions();
-        for xi in 0..xis {
-            let mut acc = [[unsafe { S::zero() }; CP]; NV];
-            let vx = v.as_ptr().wrapping_add(xi * v_stride(k.c_in, span));
-            let ux = u.as_ptr().wrapping_add(xi * k.c_in * CO_BLOCK);
-            for ci in 0..k.c_in {
-                let vp = vx.wrapping_add(ci * span);
-                let up = ux.wrapping_add(ci * CO_BLOCK);
-                let xs: [S; NV] = std::array::from_fn(|k| unsafe { S::load(vp.add(k * S::LANES)) });
-                for c in 0..CP {
-                    let wv = unsafe { S::splat(*up.add(c)) };
-                    for k in 0..NV {
-                        acc[k][c] = unsafe { xs[k].mul_add(wv, acc[k][c]) };
-                    }
-                }
-            }
-            let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
-            for (k, row) in acc.iter().enumerate() {
-                for (c, a) in row.iter().enumerate() {
-                    unsafe { a.store(mx.add(c * span + k * S::LANES)) };
-                }
-            }
-        }
-    }
-
-    /// Output channel `co` (row `c` of the pass's `M`) of the unit's tiles: `Aᵀ M A` per axis,
-    /// the epilogue, and the cells inside the volume written.
-        $(#[$attr])*
-    #[inline]
-    unsafe fn output_transform(k: &Winograd, m: &[f32], c: usize, cp: usize, co: usize, unit: Unit, y: *mut f32) {
-        let [d, h, w] = unit.input;
-        let nz = if k.three_d { 4 } else { 1 };
-        let span = unit.vectors * S::LANES;
-        let (bias, scale, shift) = unsafe { (S::splat(k.bias[co]), S::splat(k.scale[co]), S::splat(k.shift[co])) };
-        let yc = y.wrapping_add(co * d * h * w);
-        for vec in 0..unit.vectors {
-            let at = |xi: usize| unsafe { S::load(m.as_ptr().add(xi * m_stride(cp, span) + c * span + vec * S::LANES)) };
-            // o[a][i][j]: after Aᵀ along the row (j: even or odd column) and the rows (i)
-            let mut o = [[[unsafe { S::zero() }; 2]; 2]; 4];
-            for (a, plane) in o.iter_mut().enumerate().take(nz) {
-                let mut rows = [[unsafe { S::zero() }; 2]; 4];
-                for (b, row) in rows.iter_mut().enumerate() {
-                    let base = (a * 4 + b) * 4;
-                    *row = at_(at(base), at(base + 1), at(base + 2), at(base + 3));
-                }
-                for j in 0..2 {
-                    let col = at_(rows[0][j], rows[1][j], rows[2][j], rows[3][j]);
-                    plane[0][j] = col[0];
-                    plane[1][j] = col[1];
-                }
-            }
-            let out_planes: &[usize] = if k.three_d { &[0, 1] } else { &[0] };
-            let col0 = 2 * (unit.first_tile + vec * S::LANES);
-            let cols = unsafe { S::cols(col0 as isize, w) };
-            for &oz in out_planes {
-                let z = if k.three_d { 2 * unit.tz + oz } else { unit.tz };
-                if z >= d {
-                    continue;
-                }
-                for oy in 0..2 {
-                    let r = 2 * unit.ty + oy;
-                    if r >= h {
-                        continue;
-                    }
-                    let [even, odd] = [0, 1].map(|j| {
-                        let s = if k.three_d { at_(o[0][oy][j], o[1][oy][j], o[2][oy][j], o[3][oy][j])[oz] } else { o[0][oy][j] };
-                        let mut r = unsafe { s.add(bias).mul_add(scale, shift) };
-                        if k.relu {
-                            r = unsafe { r.max(S::zero()) };
+            /// `M[ξ][c][tile] = Σ_ci U[ξ][ci][c] · V[ξ][ci][tile]` for `CP` channels; `u` starts at the
+            /// pass's first channel in its block's `[ξ][c_in][8]` weights.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn product<const NV: usize>(k: &Winograd, v: &[f32], u: &[f32], m: &mut [f32], span: usize) {
+                let xis = k.transform_positions();
+                for xi in 0..xis {
+                    let mut acc = [[unsafe { S::zero() }; CP]; NV];
+                    let vx = v.as_ptr().wrapping_add(xi * v_stride(k.c_in, span));
+                    let ux = u.as_ptr().wrapping_add(xi * k.c_in * CO_BLOCK);
+                    for ci in 0..k.c_in {
+                        let vp = vx.wrapping_add(ci * span);
+                        let up = ux.wrapping_add(ci * CO_BLOCK);
+                        let xs: [S; NV] = std::array::from_fn(|k| unsafe { S::load(vp.add(k * S::LANES)) });
+                        for c in 0..CP {
+                            let wv = unsafe { S::splat(*up.add(c)) };
+                            for k in 0..NV {
+                                acc[k][c] = unsafe { xs[k].mul_add(wv, acc[k][c]) };
+                            }
                         }
-                        r
-                    });
-                    unsafe { S::store_pair(yc.wrapping_add((z * h + r) * w), col0, cols, even, odd) };
+                    }
+                    let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
+                    for (k, row) in acc.iter().enumerate() {
+                        for (c, a) in row.iter().enumerate() {
+                            unsafe { a.store(mx.add(c * span + k * S::LANES)) };
+                        }
+                    }
                 }
             }
-        }
-    }
 
-    /// `Bᵀ q` of F(2, 3).
-    $(#[$attr])*
-    #[inline]
-    unsafe fn bt(q: [S; 4]) -> [S; 4] {
-        unsafe { [q[0].sub(q[2]), q[1].add(q[2]), q[2].sub(q[1]), q[1].sub(q[3])] }
-    }
+            /// Output channel `co` (row `c` of the pass's `M`) of the unit's tiles: `Aᵀ M A` per axis,
+            /// the epilogue, and the cells inside the volume written.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn output_transform(k: &Winograd, m: &[f32], c: usize, cp: usize, co: usize, unit: Unit, y: *mut f32) {
+                let [d, h, w] = unit.input;
+                let nz = if k.three_d { 4 } else { 1 };
+                let span = unit.vectors * S::LANES;
+                let (bias, scale, shift) = unsafe { (S::splat(k.bias[co]), S::splat(k.scale[co]), S::splat(k.shift[co])) };
+                let yc = y.wrapping_add(co * d * h * w);
+                for vec in 0..unit.vectors {
+                    let at = |xi: usize| unsafe { S::load(m.as_ptr().add(xi * m_stride(cp, span) + c * span + vec * S::LANES)) };
+                    // o[a][i][j]: after Aᵀ along the row (j: even or odd column) and the rows (i)
+                    let mut o = [[[unsafe { S::zero() }; 2]; 2]; 4];
+                    for (a, plane) in o.iter_mut().enumerate().take(nz) {
+                        let mut rows = [[unsafe { S::zero() }; 2]; 4];
+                        for (b, row) in rows.iter_mut().enumerate() {
+                            let base = (a * 4 + b) * 4;
+                            *row = at_(at(base), at(base + 1), at(base + 2), at(base + 3));
+                        }
+                        for j in 0..2 {
+                            let col = at_(rows[0][j], rows[1][j], rows[2][j], rows[3][j]);
+                            plane[0][j] = col[0];
+                            plane[1][j] = col[1];
+                        }
+                    }
+                    let out_planes: &[usize] = if k.three_d { &[0, 1] } else { &[0] };
+                    let col0 = 2 * (unit.first_tile + vec * S::LANES);
+                    let cols = unsafe { S::cols(col0 as isize, w) };
+                    for &oz in out_planes {
+                        let z = if k.three_d { 2 * unit.tz + oz } else { unit.tz };
+                        if z >= d {
+                            continue;
+                        }
+                        for oy in 0..2 {
+                            let r = 2 * unit.ty + oy;
+                            if r >= h {
+                                continue;
+                            }
+                            let [even, odd] = [0, 1].map(|j| {
+                                let s = if k.three_d { at_(o[0][oy][j], o[1][oy][j], o[2][oy][j], o[3][oy][j])[oz] } else { o[0][oy][j] };
+                                let mut r = unsafe { s.add(bias).mul_add(scale, shift) };
+                                if k.relu {
+                                    r = unsafe { r.max(S::zero()) };
+                                }
+                                r
+                            });
+                            unsafe { S::store_pair(yc.wrapping_add((z * h + r) * w), col0, cols, even, odd) };
+                        }
+                    }
+                }
+            }
 
-    /// `Aᵀ m` of F(2, 3).
-    $(#[$attr])*
-    #[inline]
-    unsafe fn at_(m0: S, m1: S, m2: S, m3: S) -> [S; 2] {
-        unsafe { [m0.add(m1).add(m2), m1.sub(m2).sub(m3)] }
-    }
+            /// `Bᵀ q` of F(2, 3).
+            $(#[$attr])*
+            #[inline]
+            unsafe fn bt(q: [S; 4]) -> [S; 4] {
+                unsafe { [q[0].sub(q[2]), q[1].add(q[2]), q[2].sub(q[1]), q[1].sub(q[3])] }
+            }
+
+            /// `Aᵀ m` of F(2, 3).
+            $(#[$attr])*
+            #[inline]
+            unsafe fn at_(m0: S, m1: S, m2: S, m3: S) -> [S; 2] {
+                unsafe { [m0.add(m1).add(m2), m1.sub(m2).sub(m3)] }
+            }
         }
     };
 }
