@@ -66,8 +66,8 @@ impl Winograd {
         if [&bias, &scale, &shift].iter().any(|v| v.len() != c_out) {
             return Err(format!("bias/scale/shift need {c_out} values"));
         }
-        let nz = if three_d { 4 } else { 1 };
-        let xis = nz * 16;
+        let mut conv = Self { c_in, c_out, three_d, relu, u: Vec::new(), bias, scale, shift, isa: Isa::detect() };
+        let (nz, xis) = (conv.tile_planes(), conv.transform_positions());
         let gz = |a: usize, k: usize| if three_d { G[a][k] } else { 1.0 };
         let mut u = vec![0.0f32; c_out.div_ceil(CO_BLOCK) * xis * c_in * CO_BLOCK];
         for co in 0..c_out {
@@ -92,7 +92,8 @@ impl Winograd {
                 }
             }
         }
-        Ok(Self { c_in, c_out, three_d, relu, u, bias, scale, shift, isa: Isa::detect() })
+        conv.u = u;
+        Ok(conv)
     }
 
     /// The same convolution on instruction set `isa`.
@@ -111,8 +112,13 @@ impl Winograd {
         input.iter().product::<usize>() * self.c_out * self.c_in * if self.three_d { 27 } else { 9 }
     }
 
+    /// Input planes of a tile (4 in 3-D; 2-D convolutions leave depth alone).
+    fn tile_planes(&self) -> usize {
+        if self.three_d { 4 } else { 1 }
+    }
+
     fn transform_positions(&self) -> usize {
-        if self.three_d { 64 } else { 16 }
+        self.tile_planes() * 16
     }
 
     /// Convolves one image: `x` is `[c_in][input]`, `y` is `[c_out][input]`; every cell is written.
@@ -216,7 +222,7 @@ macro_rules! kernel {
             #[inline]
             unsafe fn input_transform(k: &Winograd, x: &[f32], unit: Unit, v: &mut [f32]) {
                 let [d, h, w] = unit.input;
-                let nz = if k.three_d { 4 } else { 1 };
+                let nz = k.tile_planes();
                 let span = unit.vectors * S::LANES;
                 let chan = d * h * w;
                 for ci in 0..k.c_in {
@@ -286,18 +292,18 @@ macro_rules! kernel {
                     for ci in 0..k.c_in {
                         let vp = vx.wrapping_add(ci * span);
                         let up = ux.wrapping_add(ci * CO_BLOCK);
-                        let xs: [S; NV] = std::array::from_fn(|k| unsafe { S::load(vp.add(k * S::LANES)) });
+                        let xs: [S; NV] = std::array::from_fn(|n| unsafe { S::load(vp.add(n * S::LANES)) });
                         for c in 0..CP {
                             let wv = unsafe { S::splat(*up.add(c)) };
-                            for k in 0..NV {
-                                acc[k][c] = unsafe { xs[k].mul_add(wv, acc[k][c]) };
+                            for n in 0..NV {
+                                acc[n][c] = unsafe { xs[n].mul_add(wv, acc[n][c]) };
                             }
                         }
                     }
                     let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
-                    for (k, row) in acc.iter().enumerate() {
+                    for (n, row) in acc.iter().enumerate() {
                         for (c, a) in row.iter().enumerate() {
-                            unsafe { a.store(mx.add(c * span + k * S::LANES)) };
+                            unsafe { a.store(mx.add(c * span + n * S::LANES)) };
                         }
                     }
                 }
@@ -309,7 +315,7 @@ macro_rules! kernel {
             #[inline]
             unsafe fn output_transform(k: &Winograd, m: &[f32], c: usize, cp: usize, co: usize, unit: Unit, y: *mut f32) {
                 let [d, h, w] = unit.input;
-                let nz = if k.three_d { 4 } else { 1 };
+                let nz = k.tile_planes();
                 let span = unit.vectors * S::LANES;
                 let (bias, scale, shift) = unsafe { (S::splat(k.bias[co]), S::splat(k.scale[co]), S::splat(k.shift[co])) };
                 let yc = y.wrapping_add(co * d * h * w);
@@ -329,21 +335,30 @@ macro_rules! kernel {
                             plane[1][j] = col[1];
                         }
                     }
-                    let out_planes: &[usize] = if k.three_d { &[0, 1] } else { &[0] };
+                    // out[oz][oy][j]: and along the planes (3-D), each pair of outputs once
+                    let mut out = [[[unsafe { S::zero() }; 2]; 2]; 2];
+                    for oy in 0..2 {
+                        for j in 0..2 {
+                            if k.three_d {
+                                [out[0][oy][j], out[1][oy][j]] = at_(o[0][oy][j], o[1][oy][j], o[2][oy][j], o[3][oy][j]);
+                            } else {
+                                out[0][oy][j] = o[0][oy][j];
+                            }
+                        }
+                    }
                     let col0 = 2 * (unit.first_tile + vec * S::LANES);
                     let cols = unsafe { S::cols(col0 as isize, w) };
-                    for &oz in out_planes {
+                    for (oz, plane) in out.iter().enumerate().take(if k.three_d { 2 } else { 1 }) {
                         let z = if k.three_d { 2 * unit.tz + oz } else { unit.tz };
                         if z >= d {
                             continue;
                         }
-                        for oy in 0..2 {
+                        for (oy, row) in plane.iter().enumerate() {
                             let r = 2 * unit.ty + oy;
                             if r >= h {
                                 continue;
                             }
-                            let [even, odd] = [0, 1].map(|j| {
-                                let s = if k.three_d { at_(o[0][oy][j], o[1][oy][j], o[2][oy][j], o[3][oy][j])[oz] } else { o[0][oy][j] };
+                            let [even, odd] = row.map(|s| {
                                 let mut r = unsafe { s.add(bias).mul_add(scale, shift) };
                                 if k.relu {
                                     r = unsafe { r.max(S::zero()) };
