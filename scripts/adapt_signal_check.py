@@ -10,18 +10,15 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
 from sd360_torch import selfsup
+from sd360_torch.adapt import load_pair, to_unit
+from sd360_torch.config import MAX_DISP
 from sd360_torch.import_onnx import import_onnx
+from sd360_torch.loss import valid_mask
 from sd360_torch.preprocess import crop_wrap, normalize_colour, polar_map, wrap_pad
 
 PAD = 16
-
-
-def load(path: Path) -> torch.Tensor:
-    rgb = np.asarray(Image.open(path).convert("RGB")).transpose(2, 0, 1).copy()
-    return torch.from_numpy(rgb).float()[None] / 255
 
 
 def main() -> None:
@@ -31,14 +28,15 @@ def main() -> None:
     names = sorted(p.stem for p in (root / "image_up").glob("*.png"))[9::20]
     sums = np.zeros(3)
     for n in names:
-        t, b = load(root / "image_up" / f"{n}.png"), load(root / "image_down" / f"{n}.png")
         gt = torch.from_numpy(np.load(root / "disp_up" / f"{n}.npy").astype(np.float32))[None]
         h, w = gt.shape[-2:]
+        pair = load_pair(root / "image_up" / f"{n}.png", root / "image_down" / f"{n}.png", h)
+        t, b = (to_unit(x, "cpu")[None] for x in pair)
         with torch.no_grad():
             polar = torch.from_numpy(polar_map(h, w + 2 * PAD))[None]
             pred = crop_wrap(model(wrap_pad(normalize_colour(t, mode), PAD), wrap_pad(normalize_colour(b, mode), PAD), polar), PAD)
-        valid = (gt > 0) & (gt < 68)
-        truth = gt.clamp(0, 68)
+        valid = valid_mask(gt)
+        truth = gt.clamp(0, MAX_DISP)
 
         def pe(d):
             warped, _ = selfsup.warp_bottom_to_top(b, d)

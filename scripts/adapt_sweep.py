@@ -12,34 +12,30 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from PIL import Image
 
-from sd360_torch.adapt import AdaptConfig, Adapter
+from sd360_torch.adapt import AdaptConfig, Adapter, load_pair, to_unit
+from sd360_torch.metrics import image_metrics
 
 PAD = 16
-
-
-def load(path: Path) -> torch.Tensor:
-    rgb = np.asarray(Image.open(path).convert("RGB")).transpose(2, 0, 1).copy()
-    return torch.from_numpy(rgb).float()[None] / 255
 
 
 def split_pairs(root: Path, n: int):
     names = sorted(p.stem for p in (root / "image_up").glob("*.png"))[:n]
     out = []
     for name in names:
-        gt = torch.from_numpy(np.load(root / "disp_up" / f"{name}.npy").astype(np.float32))[None]
-        out.append((load(root / "image_up" / f"{name}.png"), load(root / "image_down" / f"{name}.png"), gt))
+        gt = np.load(root / "disp_up" / f"{name}.npy")
+        top, bottom = load_pair(root / "image_up" / f"{name}.png", root / "image_down" / f"{name}.png", gt.shape[0])
+        out.append((top, bottom, gt))
     return out
 
 
 @torch.no_grad()
 def mae(adapter: Adapter, pairs) -> float:
     errs = []
-    for t, b, gt in pairs:
-        pred = adapter.predict(adapter.model, t, b, pad=PAD)
-        valid = (gt > 0) & (gt < 68)
-        errs.append(float((pred - gt).abs()[valid].mean()))
+    for top, bottom, gt in pairs:
+        t, b = (to_unit(x, adapter.device)[None] for x in (top, bottom))
+        pred = adapter.predict(adapter.model, t, b, pad=PAD)[0].cpu().numpy()
+        errs.append(image_metrics(pred, gt)["disp_mae"])
     return round(float(np.mean(errs)), 4)
 
 
