@@ -148,6 +148,11 @@ pub struct RunArgs {
     /// Where the network runs: auto = our GPU kernels on a hardware GPU, else the CPU.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
+    /// Number format of the CPU's Winograd products: fp32, or bf16 with fp32 sums (CPUs with
+    /// AVX512-BF16: the network about 0.8x fp32's time). auto = bf16 for the built-in model on
+    /// such CPUs (measured within our accuracy bar, see the README), fp32 for model files.
+    #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
+    pub precision: PrecisionArg,
     /// CPU threads (0 = one per core).
     #[arg(long, default_value_t = 0, value_parser = threads)]
     pub threads: usize,
@@ -451,6 +456,31 @@ impl BackendArg {
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum PrecisionArg {
+    Auto,
+    Fp32,
+    Bf16,
+}
+
+impl PrecisionArg {
+    /// The precision the CPU backend runs for `backend` and a model (`built_in`: the shipped
+    /// default, the one model whose bf16 accuracy we measured).
+    pub fn resolve(self, backend: BackendArg, built_in: bool) -> anyhow::Result<sd360_core::backend::tract::Precision> {
+        use sd360_core::backend::tract::{bf16_available, Precision};
+        match (self, backend) {
+            (PrecisionArg::Fp32, _) => Ok(Precision::Fp32),
+            (PrecisionArg::Auto, BackendArg::Auto | BackendArg::Cpu) if built_in && bf16_available() => Ok(Precision::Bf16),
+            (PrecisionArg::Auto, _) => Ok(Precision::Fp32),
+            (PrecisionArg::Bf16, BackendArg::Auto | BackendArg::Cpu) => Ok(Precision::Bf16),
+            (PrecisionArg::Bf16, other) => {
+                let name = other.to_possible_value().map_or_else(|| "?".to_string(), |v| v.get_name().to_string());
+                anyhow::bail!("--precision bf16 is for the CPU's Winograd products (--backend cpu or auto), not --backend {name}")
+            }
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum BenchBackend {
     /// tract on the CPU (convolutions and the regression on sd360's kernels: AVX-512 or AVX2,
     /// the best the CPU has).
@@ -460,6 +490,8 @@ pub enum BenchBackend {
     /// `cpu` with every convolution on sd360's direct kernel, none as Winograd F(2, 3) (what
     /// Winograd gains).
     CpuDirect,
+    /// `cpu` with the Winograd products in bf16 (`--precision bf16`; CPUs with AVX512-BF16).
+    CpuBf16,
     /// tract on the CPU with sd360's graph rewrites but tract's own convolutions (what the
     /// kernel gains).
     CpuTractConv,

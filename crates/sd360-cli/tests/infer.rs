@@ -69,6 +69,44 @@ fn fixture_model_through_the_cli_matches_pytorch_on_the_cpu() {
     assert!(stderr.contains("running on tract") && !stderr.contains("Winograd"), "{stderr}");
 }
 
+/// `--precision bf16` runs the Winograd products in bf16 where the CPU has AVX512-BF16, says so,
+/// and elsewhere fails before writing anything; it is refused for the GPU. (Model files get fp32
+/// under `auto`: the test above sees "Winograd F(2, 3) where it applies" without bf16.)
+#[test]
+fn precision_bf16_runs_where_the_cpu_has_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let disp = dir.path().join("disp.npy");
+    let run = |backend: &str| {
+        let o = sd360(&[
+            p("infer"),
+            &repo("tests/fixtures/top.png"),
+            &repo("tests/fixtures/bottom.png"),
+            p("--model"),
+            &repo("tests/fixtures/tiny.onnx"),
+            p("--disparity"),
+            &disp,
+            p("--precision"),
+            p("bf16"),
+            p("--backend"),
+            p(backend),
+        ]);
+        (o.status.success(), String::from_utf8_lossy(&o.stderr).into_owned())
+    };
+    let (ok, stderr) = run("cpu");
+    if sd360_core::backend::tract::bf16_available() {
+        assert!(ok && stderr.contains("Winograd F(2, 3) with bf16 products where it applies"), "{stderr}");
+        let got = maps::read_map(&disp, MapKind::Disparity).unwrap();
+        assert!(got.data.iter().all(|v| v.is_finite()));
+        std::fs::remove_file(&disp).unwrap();
+    } else {
+        assert!(!ok && stderr.contains("AVX512-BF16"), "{stderr}");
+        assert!(!disp.exists());
+    }
+    let (ok, stderr) = run("gpu");
+    assert!(!ok && stderr.contains("not --backend gpu"), "{stderr}");
+    assert!(!disp.exists());
+}
+
 #[test]
 fn fixture_model_through_the_cli_matches_pytorch_on_the_gpu() {
     if std::env::var_os("SD360_SKIP_GPU_TESTS").is_some() {

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{cost_diff, disparity_diff, fixture, fixture_input, npy_vec};
-use sd360_core::backend::tract::{Isa, TractBackend, TractOptions};
+use sd360_core::backend::tract::{precision, Isa, Precision, TractBackend, TractOptions};
 use sd360_core::backend::Backend;
 use sd360_core::model::Model;
 
@@ -31,7 +31,7 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
     let model = Model::from_path(&fixture("tiny.onnx")).unwrap();
     let input = fixture_input();
     let run = |rewrite, kernel, winograd| {
-        let mut b = TractBackend::with_options(&model, &TractOptions { threads: 2, rewrite, kernel, winograd }).unwrap();
+        let mut b = TractBackend::with_options(&model, &TractOptions { threads: 2, rewrite, kernel, winograd, ..Default::default() }).unwrap();
         let out = b.run(&input).unwrap();
         (b.rewrites().to_vec(), b.describe(), out)
     };
@@ -75,6 +75,37 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
         // And against PyTorch, as the plain graph is.
         let (pmax, p999, _) = disparity_diff(&rewritten.disparity, &npy_vec("disparity.npy"));
         assert!(p999 < 1e-3 && pmax < 1e-2, "vs PyTorch: max {pmax:.2e}, 99.9% {p999:.2e}");
+    }
+}
+
+/// bf16 Winograd products (issue 19) against the fp32 ones and PyTorch, where the CPU has
+/// AVX512-BF16; elsewhere the backend refuses them and says why.
+#[test]
+fn bf16_products_stay_near_fp32_on_the_fixture() {
+    let model = Model::from_path(&fixture("tiny.onnx")).unwrap();
+    let input = fixture_input();
+    let options = |precision| TractOptions { threads: 2, precision, ..Default::default() };
+    if !precision::bf16_units() || TractOptions::default().kernel != Some(Isa::Avx512) {
+        let e = TractBackend::with_options(&model, &options(Precision::Bf16)).err().expect("bf16 refused without AVX512-BF16").to_string();
+        assert!(e.contains("AVX512-BF16"), "{e}");
+        return;
+    }
+    let mut bf16 = TractBackend::with_options(&model, &options(Precision::Bf16)).unwrap();
+    assert!(bf16.describe().ends_with("Winograd F(2, 3) with bf16 products where it applies"), "{}", bf16.describe());
+    assert!(bf16.rewrites().iter().any(|n| n.contains("as Winograd F(2, 3) with bf16 products")), "{:?}", bf16.rewrites());
+    let got = bf16.run(&input).unwrap();
+    let fp32 = TractBackend::with_options(&model, &options(Precision::Fp32)).unwrap().run(&input).unwrap();
+    for (what, want_cost, want_disparity) in [("fp32 Winograd", fp32.cost.clone(), fp32.disparity.clone()), ("PyTorch", npy_vec("cost.npy"), npy_vec("disparity.npy"))] {
+        let (cmax, c999) = cost_diff(&got.cost, &want_cost);
+        let (dmax, d999, d50) = disparity_diff(&got.disparity, &want_disparity);
+        eprintln!("bf16 products vs {what}: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
+        // bf16 keeps 8 significant bits of the products' operands, rounded again in each of
+        // the tiny model's ~40 Winograd layers, and its untrained cost curves are flat: measured
+        // cost 5.0e-2 (99.9 % 3.6e-2) of its range, disparity median 0.36 deg, against fp32's
+        // 1e-5 and 5e-4 deg. (The default model on real pairs: median 0.0017 deg, see the
+        // README.) Channels paired wrongly put the cost off by its whole range.
+        assert!(cmax < 0.1 && c999 < 0.06, "bf16 products vs {what}: cost");
+        assert!(d50 < 1.0, "bf16 products vs {what}: disparity");
     }
 }
 

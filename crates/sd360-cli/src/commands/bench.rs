@@ -50,7 +50,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     }
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuDirect | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
+        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
         BenchBackend::Sgm => unreachable!("handled above"),
@@ -187,16 +187,18 @@ fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Resul
 }
 
 /// `cpu` is tract with our graph rewrites and kernels, `cpu-avx2` the same on the AVX2 kernels,
-/// `cpu-direct` without Winograd, `cpu-tract-conv` the rewrites on tract's convolutions,
+/// `cpu-direct` without Winograd, `cpu-bf16` with its products in bf16, `cpu-tract-conv` the
+/// rewrites on tract's convolutions,
 /// `cpu-plain` the export as it is.
 fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
-    use backend::tract::{Isa, TractOptions};
+    use backend::tract::{Isa, Precision, TractOptions};
     let kernel = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuDirect => TractOptions::default().kernel,
+        BenchBackend::Cpu | BenchBackend::CpuDirect | BenchBackend::CpuBf16 => TractOptions::default().kernel,
         BenchBackend::CpuAvx2 => Some(Isa::Avx2),
         _ => None,
     };
-    TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain, kernel, winograd: a.backend != BenchBackend::CpuDirect }
+    let precision = if a.backend == BenchBackend::CpuBf16 { Precision::Bf16 } else { Precision::Fp32 };
+    TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain, kernel, winograd: a.backend != BenchBackend::CpuDirect, precision }
 }
 
 /// One more run of a freshly planned tract backend (after the memory peaks were read), timing
@@ -234,7 +236,7 @@ fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Resul
         "heap_peaks": heap_peaks,
         "largest_outputs": largest,
         "by_op": by_op.iter().map(|(op, s, n)| json!({"op": op, "seconds": s, "nodes": n})).collect::<Vec<_>>(),
-        "slowest": nodes.iter().take(12).map(|n| json!({"op": n.op, "name": n.name, "seconds": n.seconds})).collect::<Vec<_>>(),
+        "slowest": nodes.iter().take(12).map(|n| json!({"op": n.op, "name": n.name, "detail": n.detail, "seconds": n.seconds})).collect::<Vec<_>>(),
     }))
 }
 
@@ -253,7 +255,7 @@ fn print_profiles(report: &Value) {
         }
         println!("  slowest nodes:");
         for e in p["slowest"].as_array().into_iter().flatten().take(6) {
-            println!("    {:<24} {:>8.3} s  {}", e["op"].as_str().unwrap_or(""), e["seconds"].as_f64().unwrap_or(0.0), e["name"].as_str().unwrap_or(""));
+            println!("    {:<24} {:>8.3} s  {}  ({})", e["op"].as_str().unwrap_or(""), e["seconds"].as_f64().unwrap_or(0.0), e["name"].as_str().unwrap_or(""), e["detail"].as_str().unwrap_or(""));
         }
         let peak = &p["tensor_peak"];
         println!(
@@ -282,6 +284,7 @@ fn backend_name(b: BenchBackend) -> &'static str {
         BenchBackend::Cpu => "cpu",
         BenchBackend::CpuAvx2 => "cpu-avx2",
         BenchBackend::CpuDirect => "cpu-direct",
+        BenchBackend::CpuBf16 => "cpu-bf16",
         BenchBackend::CpuTractConv => "cpu-tract-conv",
         BenchBackend::CpuPlain => "cpu-plain",
         BenchBackend::Gpu => "gpu",

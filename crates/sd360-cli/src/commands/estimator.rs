@@ -26,7 +26,8 @@ pub fn build(run: &RunArgs) -> Result<(Estimator, Option<PathBuf>)> {
         bail!("--sgm-* settings are for --method sgm");
     }
     let model = model_source::load(run.model.as_deref())?;
-    let (backend, note) = backend::open(&model, run.backend.choice(), run.threads)?;
+    let precision = run.precision.resolve(run.backend, run.model.is_none())?;
+    let (backend, note) = backend::open(&model, run.backend.choice(), run.threads, precision)?;
     let padding = if run.no_wrap {
         Padding::Edge
     } else {

@@ -1,6 +1,7 @@
 //! One interface, one folder per device: `tract` runs the ONNX graph on the CPU; `wgpu` runs our
 //! own WGSL kernels on a GPU.
 
+pub mod precision;
 #[cfg(feature = "tract")]
 pub mod tract;
 #[cfg(feature = "wgpu")]
@@ -41,8 +42,9 @@ pub enum Choice {
 }
 
 /// A backend for `model` as `choice` asks, and, when `Auto` had to fall back, why (for stderr).
+/// `precision`: the CPU's Winograd products (bf16 needs AVX512-BF16; the GPU computes in fp32).
 #[allow(unused_variables)]
-pub fn open(model: &crate::model::Model, choice: Choice, threads: usize) -> Result<(Box<dyn Backend>, Option<String>)> {
+pub fn open(model: &crate::model::Model, choice: Choice, threads: usize, precision: precision::Precision) -> Result<(Box<dyn Backend>, Option<String>)> {
     #[cfg(feature = "wgpu")]
     {
         let try_gpu = |allow_software| {
@@ -55,7 +57,7 @@ pub fn open(model: &crate::model::Model, choice: Choice, threads: usize) -> Resu
                 Ok(b) => return Ok((b, None)),
                 Err(e) if cfg!(feature = "tract") => {
                     let note = format!("GPU backend unavailable ({e}); running on the CPU");
-                    return open(model, Choice::Cpu, threads).map(|(b, _)| (b, Some(note)));
+                    return open(model, Choice::Cpu, threads, precision).map(|(b, _)| (b, Some(note)));
                 }
                 Err(e) => return Err(e),
             },
@@ -68,7 +70,7 @@ pub fn open(model: &crate::model::Model, choice: Choice, threads: usize) -> Resu
     }
     #[cfg(feature = "tract")]
     {
-        let options = tract::TractOptions { threads, winograd: choice != Choice::CpuDirect, ..Default::default() };
+        let options = tract::TractOptions { threads, winograd: choice != Choice::CpuDirect, precision, ..Default::default() };
         Ok((Box::new(tract::TractBackend::with_options(model, &options)?), None))
     }
     #[cfg(not(feature = "tract"))]

@@ -22,6 +22,7 @@ use tract_onnx::tract_hir::internal::*;
 
 use super::direct_conv_kernel::{DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_ROW_TAPS};
 use super::isa::Isa;
+use super::precision::Precision;
 use super::winograd::Winograd;
 use super::rewrite::{attr, attr_float, attr_int, attr_ints, attr_string, initializer_f32, node, single_use, Deconv3};
 
@@ -41,8 +42,8 @@ pub fn register(onnx: &mut tract_onnx::model::Onnx) {
 /// on `isa` (a vector one: elsewhere tract's convolution is faster than the portable loops);
 /// returns how many, and how many of them run as Winograd convolutions (`winograd`: those that
 /// [`Winograd::fits`], recorded in the node's `algorithm` attribute).
-pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa, winograd: bool) -> (usize, usize) {
-    let n = replace_nodes(g, |g, i| fuse(g, i, winograd), isa);
+pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa, winograd: bool, precision: Precision) -> (usize, usize) {
+    let n = replace_nodes(g, |g, i| fuse(g, i, winograd, precision), isa);
     let w = g.node.iter().filter(|nd| nd.op_type == OP_TYPE && algorithm(nd).ok() == Some(WINOGRAD)).count();
     (n, w)
 }
@@ -107,7 +108,7 @@ struct Fused {
     node: pb::NodeProto,
 }
 
-fn fuse(g: &pb::GraphProto, i: usize, winograd: bool) -> Option<Fused> {
+fn fuse(g: &pb::GraphProto, i: usize, winograd: bool, precision: Precision) -> Option<Fused> {
     let nd = &g.node[i];
     if nd.op_type != "Conv" || nd.input.len() < 2 || nd.output.len() != 1 {
         return None;
@@ -156,6 +157,9 @@ fn fuse(g: &pb::GraphProto, i: usize, winograd: bool) -> Option<Fused> {
     // 1-channel heads, which fill a fraction of the product's channel block, stay direct.
     if winograd && Winograd::fits(c_out, kernel, pad_begin, pad_end, dilation, stride) {
         attrs.push(attr_string("algorithm", WINOGRAD));
+        if precision != Precision::Fp32 {
+            attrs.push(attr_string("precision", precision.name()));
+        }
     }
     Some(tail.into_fused(i, nd, OP_TYPE, attrs))
 }
@@ -262,8 +266,10 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
             let (p0, p1) = ([pads[0], pads[1], pads[2]], [pads[3], pads[4], pads[5]]);
             let s = [stride[0], stride[1], stride[2]];
             ensure!(Winograd::fits(wdims[0], kernel, p0, p1, [dilation[0], dilation[1], dilation[2]], s), "{OP_TYPE} {}: Winograd for a convolution it does not compute", nd.name);
+            let precision: Precision = nd.get_attr_opt::<&str>("precision")?.unwrap_or("fp32").parse().map_err(|m: String| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
             let conv = Winograd::new(nd.get_attr_slice::<f32>("weight")?, wdims[0], wdims[1], kernel[0] == 3, bias, scale, shift, relu)
                 .and_then(|c| c.with_isa(isa))
+                .and_then(|c| c.with_precision(precision))
                 .map_err(|m| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
             return Ok((expand(DirectConvOp { kernel: Arc::new(Kernel::Winograd(conv)), spatial }), vec![]));
         }
@@ -398,7 +404,11 @@ impl DirectConvOp {
 
 impl Expansion for DirectConvOp {
     fn name(&self) -> StaticName {
-        self.kernel.op_type().into()
+        // the ONNX op type, except that profiles tell Winograd nodes from direct ones
+        match &*self.kernel {
+            Kernel::Winograd(_) => "Sd360Winograd".into(),
+            _ => self.kernel.op_type().into(),
+        }
     }
 
     fn rules<'r, 'p: 'r, 's: 'r>(&'s self, s: &mut Solver<'r>, inputs: &'p [TensorProxy], outputs: &'p [TensorProxy]) -> InferenceResult {
@@ -424,14 +434,18 @@ impl Expansion for DirectConvOp {
 
 impl Op for DirectConvOp {
     fn name(&self) -> StaticName {
-        self.kernel.op_type().into()
+        // the ONNX op type, except that profiles tell Winograd nodes from direct ones
+        match &*self.kernel {
+            Kernel::Winograd(_) => "Sd360Winograd".into(),
+            _ => self.kernel.op_type().into(),
+        }
     }
 
     fn info(&self) -> TractResult<Vec<String>> {
         Ok(vec![match &*self.kernel {
             Kernel::Conv(c) => format!("{}->{} kernel {:?} stride {:?} dilation {:?} relu {}", c.c_in, c.c_out, c.kernel, c.stride, c.dilation, c.relu),
             Kernel::Deconv(d) => format!("{}->{} transposed, stride 2, output padding {:?}", d.c_in, d.c_out, d.output_padding),
-            Kernel::Winograd(c) => format!("{}->{} kernel {} Winograd F(2, 3), relu {}", c.c_in, c.c_out, if c.three_d { "3x3x3" } else { "3x3" }, c.relu),
+            Kernel::Winograd(c) => format!("{}->{} kernel {} Winograd F(2, 3), {} products, relu {}", c.c_in, c.c_out, if c.three_d { "3x3x3" } else { "3x3" }, c.precision(), c.relu),
         }])
     }
 

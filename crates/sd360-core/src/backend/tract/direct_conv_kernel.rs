@@ -297,47 +297,72 @@ impl DirectConv {
                     }
                 }
             }
-            for block in 0..self.c_out.div_ceil(CO_BLOCK) {
-                let mut acc = [[_mm512_setzero_ps(); CO_BLOCK]; 3];
-                let wb = self.packed.as_ptr().add(block * self.c_in * ktaps * CO_BLOCK);
-                for ci in 0..self.c_in {
-                    let xc = x.add(ci * chan_in);
-                    let wc = wb.add(ci * ktaps * CO_BLOCK);
-                    for &(t, roff) in taps {
-                        let xr = xc.add(roff);
-                        for kx in 0..kw {
-                            // masked-off lanes are never read, so the address may lie outside
-                            let p = xr.wrapping_offset(start[kx]);
-                            let m = &load[kx];
-                            let (x0, x1, x2);
-                            if STRIDE == 1 {
-                                x0 = _mm512_maskz_loadu_ps(m[0], p);
-                                x1 = _mm512_maskz_loadu_ps(m[1], p.wrapping_add(16));
-                                x2 = _mm512_maskz_loadu_ps(m[2], p.wrapping_add(32));
-                            } else {
-                                // the even lanes of 32 consecutive values: 16 outputs 2 apart
-                                let pair = |lo: __m512, hi: __m512| _mm512_permutex2var_ps(lo, every_other, hi);
-                                x0 = pair(_mm512_maskz_loadu_ps(m[0], p), _mm512_maskz_loadu_ps(m[1], p.wrapping_add(16)));
-                                x1 = pair(_mm512_maskz_loadu_ps(m[2], p.wrapping_add(32)), _mm512_maskz_loadu_ps(m[3], p.wrapping_add(48)));
-                                x2 = pair(_mm512_maskz_loadu_ps(m[4], p.wrapping_add(64)), _mm512_maskz_loadu_ps(m[5], p.wrapping_add(80)));
-                            }
-                            let wp = wc.add((t * kw + kx) * CO_BLOCK);
-                            for c in 0..CO_BLOCK {
-                                let wv = _mm512_set1_ps(*wp.add(c));
-                                acc[0][c] = _mm512_fmadd_ps(x0, wv, acc[0][c]);
-                                acc[1][c] = _mm512_fmadd_ps(x1, wv, acc[1][c]);
-                                acc[2][c] = _mm512_fmadd_ps(x2, wv, acc[2][c]);
-                            }
-                        }
-                    }
+            // 3 vectors of input for column tap `kx` of row `xr`; masked-off lanes are never
+            // read, so the address may lie outside
+            let inputs = |xr: *const f32, kx: usize| -> [__m512; 3] {
+                let p = xr.wrapping_offset(start[kx]);
+                let m = &load[kx];
+                if STRIDE == 1 {
+                    [0, 1, 2].map(|u| unsafe { _mm512_maskz_loadu_ps(m[u], p.wrapping_add(16 * u)) })
+                } else {
+                    // the even lanes of 32 consecutive values: 16 outputs 2 apart
+                    [0, 1, 2].map(|u| unsafe {
+                        let lo = _mm512_maskz_loadu_ps(m[2 * u], p.wrapping_add(32 * u));
+                        let hi = _mm512_maskz_loadu_ps(m[2 * u + 1], p.wrapping_add(32 * u + 16));
+                        _mm512_permutex2var_ps(lo, every_other, hi)
+                    })
                 }
+            };
+            for block in 0..self.c_out.div_ceil(CO_BLOCK) {
                 // The epilogue reads the accumulators back from memory: indexing `acc` by a
                 // channel the loop may skip would keep all 24 in memory instead of registers,
                 // spilled around every column-tap loop (half the speed).
                 let mut tile = [0.0f32; 3 * CO_BLOCK * 16];
-                for v in 0..3 {
-                    for c in 0..CO_BLOCK {
-                        _mm512_storeu_ps(tile.as_mut_ptr().add((c * 3 + v) * 16), acc[v][c]);
+                let wb = self.packed.as_ptr().add(block * self.c_in * ktaps * CO_BLOCK);
+                if self.c_out == 1 {
+                    // The classifier ends: one channel, so one FMA per load instead of 8 of which
+                    // 7 fill absent channels (such a layer took as long as a 32-channel one);
+                    // even and odd input channels in separate sums for 6 chains of FMAs.
+                    let mut acc = [[_mm512_setzero_ps(); 3]; 2];
+                    for ci in 0..self.c_in {
+                        let (xc, wc) = (x.add(ci * chan_in), wb.add(ci * ktaps * CO_BLOCK));
+                        let sums = &mut acc[ci & 1];
+                        for &(t, roff) in taps {
+                            for kx in 0..kw {
+                                let xs = inputs(xc.add(roff), kx);
+                                let wv = _mm512_set1_ps(*wc.add((t * kw + kx) * CO_BLOCK));
+                                for v in 0..3 {
+                                    sums[v] = _mm512_fmadd_ps(xs[v], wv, sums[v]);
+                                }
+                            }
+                        }
+                    }
+                    for v in 0..3 {
+                        _mm512_storeu_ps(tile.as_mut_ptr().add(v * 16), _mm512_add_ps(acc[0][v], acc[1][v]));
+                    }
+                } else {
+                    let mut acc = [[_mm512_setzero_ps(); CO_BLOCK]; 3];
+                    for ci in 0..self.c_in {
+                        let xc = x.add(ci * chan_in);
+                        let wc = wb.add(ci * ktaps * CO_BLOCK);
+                        for &(t, roff) in taps {
+                            let xr = xc.add(roff);
+                            for kx in 0..kw {
+                                let [x0, x1, x2] = inputs(xr, kx);
+                                let wp = wc.add((t * kw + kx) * CO_BLOCK);
+                                for c in 0..CO_BLOCK {
+                                    let wv = _mm512_set1_ps(*wp.add(c));
+                                    acc[0][c] = _mm512_fmadd_ps(x0, wv, acc[0][c]);
+                                    acc[1][c] = _mm512_fmadd_ps(x1, wv, acc[1][c]);
+                                    acc[2][c] = _mm512_fmadd_ps(x2, wv, acc[2][c]);
+                                }
+                            }
+                        }
+                    }
+                    for v in 0..3 {
+                        for c in 0..CO_BLOCK {
+                            _mm512_storeu_ps(tile.as_mut_ptr().add((c * 3 + v) * 16), acc[v][c]);
+                        }
                     }
                 }
                 for c in 0..CO_BLOCK.min(self.c_out - block * CO_BLOCK) {
@@ -404,43 +429,64 @@ impl DirectConv {
                     _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(s)))
                 }};
             }
+            macro_rules! inputs {
+                ($p:expr, $kx:expr) => {{
+                    let p = $p;
+                    if STRIDE == 1 {
+                        [ld!(p, $kx, 0), ld!(p, $kx, 1), ld!(p, $kx, 2)]
+                    } else {
+                        [even!(ld!(p, $kx, 0), ld!(p, $kx, 1)), even!(ld!(p, $kx, 2), ld!(p, $kx, 3)), even!(ld!(p, $kx, 4), ld!(p, $kx, 5))]
+                    }
+                }};
+            }
             for block in 0..self.c_out.div_ceil(CO_BLOCK) {
                 let wb = self.packed.as_ptr().add(block * self.c_in * ktaps * CO_BLOCK);
                 let channels = CO_BLOCK.min(self.c_out - block * CO_BLOCK);
                 for pass in 0..channels.div_ceil(CO_AVX2) {
-                    let mut acc = [[_mm256_setzero_ps(); CO_AVX2]; 3];
-                    for ci in 0..self.c_in {
-                        let xc = x.add(ci * chan_in);
-                        let wc = wb.add(ci * ktaps * CO_BLOCK + pass * CO_AVX2);
-                        for &(t, roff) in taps {
-                            let xr = xc.add(roff);
-                            for kx in 0..kw {
-                                let p = xr.wrapping_offset(start[kx]);
-                                let (x0, x1, x2);
-                                if STRIDE == 1 {
-                                    x0 = ld!(p, kx, 0);
-                                    x1 = ld!(p, kx, 1);
-                                    x2 = ld!(p, kx, 2);
-                                } else {
-                                    x0 = even!(ld!(p, kx, 0), ld!(p, kx, 1));
-                                    x1 = even!(ld!(p, kx, 2), ld!(p, kx, 3));
-                                    x2 = even!(ld!(p, kx, 4), ld!(p, kx, 5));
-                                }
-                                let wp = wc.add((t * kw + kx) * CO_BLOCK);
-                                for c in 0..CO_AVX2 {
-                                    let wv = _mm256_broadcast_ss(&*wp.add(c));
-                                    acc[0][c] = _mm256_fmadd_ps(x0, wv, acc[0][c]);
-                                    acc[1][c] = _mm256_fmadd_ps(x1, wv, acc[1][c]);
-                                    acc[2][c] = _mm256_fmadd_ps(x2, wv, acc[2][c]);
+                    // through memory, as in the AVX-512 tile (keeps the accumulators in registers)
+                    let mut tile = [0.0f32; 3 * CO_AVX2 * 8];
+                    if self.c_out == 1 {
+                        // one channel: one FMA per load, as in the AVX-512 tile
+                        let mut acc = [[_mm256_setzero_ps(); 3]; 2];
+                        for ci in 0..self.c_in {
+                            let (xc, wc) = (x.add(ci * chan_in), wb.add(ci * ktaps * CO_BLOCK));
+                            let sums = &mut acc[ci & 1];
+                            for &(t, roff) in taps {
+                                for kx in 0..kw {
+                                    let xs = inputs!(xc.add(roff).wrapping_offset(start[kx]), kx);
+                                    let wv = _mm256_broadcast_ss(&*wc.add((t * kw + kx) * CO_BLOCK));
+                                    for v in 0..3 {
+                                        sums[v] = _mm256_fmadd_ps(xs[v], wv, sums[v]);
+                                    }
                                 }
                             }
                         }
-                    }
-                    // through memory, as in the AVX-512 tile (keeps the accumulators in registers)
-                    let mut tile = [0.0f32; 3 * CO_AVX2 * 8];
-                    for v in 0..3 {
-                        for c in 0..CO_AVX2 {
-                            _mm256_storeu_ps(tile.as_mut_ptr().add((c * 3 + v) * 8), acc[v][c]);
+                        for v in 0..3 {
+                            _mm256_storeu_ps(tile.as_mut_ptr().add(v * 8), _mm256_add_ps(acc[0][v], acc[1][v]));
+                        }
+                    } else {
+                        let mut acc = [[_mm256_setzero_ps(); CO_AVX2]; 3];
+                        for ci in 0..self.c_in {
+                            let xc = x.add(ci * chan_in);
+                            let wc = wb.add(ci * ktaps * CO_BLOCK + pass * CO_AVX2);
+                            for &(t, roff) in taps {
+                                let xr = xc.add(roff);
+                                for kx in 0..kw {
+                                    let [x0, x1, x2] = inputs!(xr.wrapping_offset(start[kx]), kx);
+                                    let wp = wc.add((t * kw + kx) * CO_BLOCK);
+                                    for c in 0..CO_AVX2 {
+                                        let wv = _mm256_broadcast_ss(&*wp.add(c));
+                                        acc[0][c] = _mm256_fmadd_ps(x0, wv, acc[0][c]);
+                                        acc[1][c] = _mm256_fmadd_ps(x1, wv, acc[1][c]);
+                                        acc[2][c] = _mm256_fmadd_ps(x2, wv, acc[2][c]);
+                                    }
+                                }
+                            }
+                        }
+                        for v in 0..3 {
+                            for c in 0..CO_AVX2 {
+                                _mm256_storeu_ps(tile.as_mut_ptr().add((c * 3 + v) * 8), acc[v][c]);
+                            }
                         }
                     }
                     for c in 0..CO_AVX2.min(channels - pass * CO_AVX2) {
@@ -735,6 +781,7 @@ pub(super) mod tests {
             ("3-D 2x1x2 uneven pads", case(6, 8, [2, 1, 2], [0, 0, 1], [1, 0, 0], [1, 1, 1], false, 5), [5, 3, 48]),
             ("2-D 1x1", case(16, 24, [1, 1, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1], true, 6), [1, 3, 17]),
             ("3-D, 1 output channel", case(4, 1, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 8), [3, 4, 20]),
+            ("2-D, 1 output channel, stride 2, across tiles", strided(case(5, 1, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], true, 16), [1, 2, 2]), [1, 5, 131]),
             ("2-D, 12 output channels", case(3, 12, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], true, 9), [1, 6, 40]),
             ("3-D stride 2", strided(case(4, 16, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, 12), [2, 2, 2]), [5, 6, 99]),
             ("2-D stride 2, odd sizes", strided(case(3, 8, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], false, 13), [1, 2, 2]), [1, 7, 37]),

@@ -11,6 +11,7 @@ mod winograd;
 
 use super::{Backend, NetworkOutput};
 pub use isa::Isa;
+pub use super::precision::{self, Precision};
 use crate::error::{Error, Result};
 use crate::model::Model;
 use crate::preprocess::NetworkInput;
@@ -33,6 +34,7 @@ pub struct TractBackend {
     /// The instruction set of sd360's kernels in the graph (`None`: tract's convolutions).
     kernel: Option<Isa>,
     winograd: bool,
+    precision: Precision,
 }
 
 /// One node's share of a profiled run.
@@ -42,6 +44,8 @@ pub struct NodeTime {
     pub op: String,
     /// The node's name, derived from the ONNX node it came from.
     pub name: String,
+    /// What the operator says of itself (channels, kernel, algorithm), for the slowest nodes.
+    pub detail: String,
     pub seconds: f64,
     /// Bytes of the tensors the node produced.
     pub output_bytes: u64,
@@ -67,14 +71,23 @@ pub struct TractOptions {
     /// (the CPU must have it). Default: the best this CPU has, AVX-512 or AVX2; `None` (the
     /// default on other CPUs): tract's convolutions, also to compare with them.
     pub kernel: Option<Isa>,
+    /// With `kernel` and `winograd`: the Winograd products in bf16 (the CPU needs AVX512-BF16;
+    /// fp32 by default).
+    pub precision: Precision,
     /// With `kernel`: the stride-1 3x3(x3) convolutions as Winograd F(2, 3) (on by default; off
     /// to compare with the direct kernel).
     pub winograd: bool,
 }
 
+/// Whether this CPU runs the bf16 Winograd products: AVX512-BF16, and the AVX-512 kernel that
+/// uses it (the default kernel here).
+pub fn bf16_available() -> bool {
+    precision::bf16_units() && Isa::detect() == Isa::Avx512
+}
+
 impl Default for TractOptions {
     fn default() -> Self {
-        Self { threads: 0, rewrite: true, kernel: Some(Isa::detect()).filter(|i| i.is_vector()), winograd: true }
+        Self { threads: 0, rewrite: true, kernel: Some(Isa::detect()).filter(|i| i.is_vector()), winograd: true, precision: Precision::Fp32 }
     }
 }
 
@@ -103,7 +116,13 @@ impl TractBackend {
             if let Some(isa) = options.kernel {
                 isa.require().map_err(|m| Error::Invalid(format!("sd360's {isa} kernel: {m}")))?;
             }
-            rewrite::apply(&mut proto, options.kernel, options.winograd).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
+            if options.precision == Precision::Bf16 && !(options.winograd && options.kernel == Some(Isa::Avx512) && precision::bf16_units()) {
+                return Err(Error::Invalid(format!(
+                    "bf16 products run in sd360's AVX-512 Winograd kernel on a CPU with AVX512-BF16 ({})",
+                    if precision::bf16_units() { "asked for with another kernel" } else { "this CPU has none" }
+                )));
+            }
+            rewrite::apply(&mut proto, options.kernel, options.winograd, options.precision).map_err(|m| Error::data(&model.source, format!("graph rewrite: {m}")))?
         } else {
             Vec::new()
         };
@@ -147,7 +166,8 @@ impl TractBackend {
             .map_err(|e| fail("cannot plan the graph", e))?;
         let kernel = options.kernel.filter(|_| options.rewrite);
         let winograd = options.winograd && kernel.is_some();
-        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites, kernel, winograd })
+        let precision = if winograd { options.precision } else { Precision::Fp32 };
+        Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites, kernel, winograd, precision })
     }
 
     fn inputs(&self, input: &NetworkInput) -> Result<TVec<TValue>> {
@@ -214,7 +234,8 @@ impl TractBackend {
                 let output_bytes = out.as_ref().map_or(0, |o| o.iter().map(|t| t.volume() as u64 * t.datum_type().size_of() as u64).sum());
                 alive.push((node.id, output_bytes));
                 let live_bytes = alive.iter().map(|a| a.1).sum();
-                times.push(NodeTime { op: node.op().name().to_string(), name: node.name.clone(), seconds, output_bytes, live_bytes, heap_peak_bytes });
+                let detail = node.op().info().map(|v| v.join("; ")).unwrap_or_default();
+                times.push(NodeTime { op: node.op().name().to_string(), name: node.name.clone(), detail, seconds, output_bytes, live_bytes, heap_peak_bytes });
                 alive.retain(|&(id, _)| last_use[id] > step && last_use[id] != usize::MAX);
                 step += 1;
                 out
@@ -251,7 +272,11 @@ impl Backend for TractBackend {
             n => format!("{n} exact graph rewrites"),
         };
         let kernels = self.kernel.map_or_else(|| "tract's convolutions".to_string(), |isa| format!("sd360's {isa} kernels"));
-        let kernels = if self.winograd { format!("{kernels}, Winograd F(2, 3) where it applies") } else { kernels };
+        let kernels = match (self.winograd, self.precision) {
+            (false, _) => kernels,
+            (true, Precision::Fp32) => format!("{kernels}, Winograd F(2, 3) where it applies"),
+            (true, Precision::Bf16) => format!("{kernels}, Winograd F(2, 3) with bf16 products where it applies"),
+        };
         format!("tract {TRACT_VERSION} on the CPU, {} threads, {rewrites}, {kernels}", self.threads)
     }
 

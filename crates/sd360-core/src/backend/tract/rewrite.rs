@@ -38,6 +38,7 @@ use tract_onnx::pb;
 use tract_onnx::pb::attribute_proto::AttributeType;
 use tract_onnx::pb::tensor_proto::DataType;
 use super::isa::Isa;
+use super::precision::Precision;
 
 /// Elements of one band of the upsampled volume (rows x W x bins): 8 Mi floats, 32 MiB.
 const BAND_ELEMENTS: usize = 8 << 20;
@@ -47,8 +48,9 @@ const SPATIAL: [&str; 3] = ["d", "h", "w"];
 
 /// Applies every rewrite; returns a line per rewrite that fired. `kernel`: fuse convolutions and
 /// the regression into sd360's kernels on that instruction set (a vector one the CPU runs:
-/// [`super::direct_conv`]); `None`: tract's convolutions.
-pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: bool) -> Result<Vec<String>, String> {
+/// [`super::direct_conv`]); `None`: tract's convolutions. `winograd` and `precision`: how the
+/// stride-1 3x3(x3) convolutions run on it.
+pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: bool, precision: Precision) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
     let mut applied = Vec::new();
     if let Some(isa) = kernel {
@@ -74,9 +76,10 @@ pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: bool) ->
     }
     // last: the convolutions the rewrites above made are candidates too
     if let Some(isa) = kernel {
-        let (n, w) = super::direct_conv::direct_convs(graph, isa, winograd);
+        let (n, w) = super::direct_conv::direct_convs(graph, isa, winograd, precision);
         if n > 0 {
-            applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's {isa} kernel, {w} of them as Winograd F(2, 3)"));
+            let products = if precision == Precision::Bf16 && w > 0 { " with bf16 products" } else { "" };
+            applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's {isa} kernel, {w} of them as Winograd F(2, 3){products}"));
         }
     }
     let n = super::schedule::side_branches_first(graph);

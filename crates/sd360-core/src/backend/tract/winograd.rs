@@ -21,6 +21,7 @@ use std::cell::RefCell;
 
 use super::direct_conv_kernel::{lane_range, SharedOut, CO_BLOCK};
 use super::isa::Isa;
+use super::precision::{self, Precision};
 
 /// Tile vectors one task computes at most (3 x 16 tiles: 96 output columns on AVX-512).
 const MAX_VECTORS: usize = 3;
@@ -36,10 +37,14 @@ pub struct Winograd {
     pub relu: bool,
     /// `[ceil(c_out / 8)][ξ][c_in][8]` (zeros past `c_out`).
     u: Vec<f32>,
+    /// With bf16 products: `u` as bf16 pairs of input channels, `[block][ξ][ceil(c_in / 2)][8]`
+    /// words ([`precision::pair`]; zero past `c_in`). Empty for fp32.
+    u_pairs: Vec<u32>,
     bias: Vec<f32>,
     scale: Vec<f32>,
     shift: Vec<f32>,
     isa: Isa,
+    precision: Precision,
 }
 
 /// F(2, 3)'s weight transform `G` (4 x 3).
@@ -66,7 +71,7 @@ impl Winograd {
         if [&bias, &scale, &shift].iter().any(|v| v.len() != c_out) {
             return Err(format!("bias/scale/shift need {c_out} values"));
         }
-        let mut conv = Self { c_in, c_out, three_d, relu, u: Vec::new(), bias, scale, shift, isa: Isa::detect() };
+        let mut conv = Self { c_in, c_out, three_d, relu, u: Vec::new(), u_pairs: Vec::new(), bias, scale, shift, isa: Isa::detect(), precision: Precision::Fp32 };
         let (nz, xis) = (conv.tile_planes(), conv.transform_positions());
         let gz = |a: usize, k: usize| if three_d { G[a][k] } else { 1.0 };
         let mut u = vec![0.0f32; c_out.div_ceil(CO_BLOCK) * xis * c_in * CO_BLOCK];
@@ -99,7 +104,46 @@ impl Winograd {
     /// The same convolution on instruction set `isa`.
     pub fn with_isa(mut self, isa: Isa) -> Result<Self, String> {
         self.isa = isa.require()?;
+        self.check_precision()?;
         Ok(self)
+    }
+
+    /// The same convolution with its products in `precision`: bf16 runs on AVX-512 where the CPU
+    /// has AVX512-BF16, and in the portable loops (emulated, for the tests) everywhere.
+    pub fn with_precision(mut self, precision: Precision) -> Result<Self, String> {
+        self.precision = precision;
+        self.check_precision()?;
+        self.u_pairs = match precision {
+            Precision::Fp32 => Vec::new(),
+            Precision::Bf16 => {
+                let (xis, pairs) = (self.transform_positions(), self.c_in.div_ceil(2));
+                let blocks = self.c_out.div_ceil(CO_BLOCK);
+                let mut words = vec![0u32; blocks * xis * pairs * CO_BLOCK];
+                for bx in 0..blocks * xis {
+                    let u = &self.u[bx * self.c_in * CO_BLOCK..][..self.c_in * CO_BLOCK];
+                    for p in 0..pairs {
+                        for lane in 0..CO_BLOCK {
+                            let hi = if 2 * p + 1 < self.c_in { u[(2 * p + 1) * CO_BLOCK + lane] } else { 0.0 };
+                            words[(bx * pairs + p) * CO_BLOCK + lane] = precision::pair(u[2 * p * CO_BLOCK + lane], hi);
+                        }
+                    }
+                }
+                words
+            }
+        };
+        Ok(self)
+    }
+
+    pub fn precision(&self) -> Precision {
+        self.precision
+    }
+
+    fn check_precision(&self) -> Result<(), String> {
+        match (self.precision, self.isa) {
+            (Precision::Fp32, _) | (Precision::Bf16, Isa::Portable) => Ok(()),
+            (Precision::Bf16, Isa::Avx512) if precision::bf16_units() => Ok(()),
+            (Precision::Bf16, isa) => Err(format!("bf16 products need AVX512-BF16 (on {isa}{})", if precision::bf16_units() { "" } else { "; this CPU has none" })),
+        }
     }
 
     /// Same size as the input (stride 1, "same" pads); `None` for an empty one.
@@ -165,6 +209,7 @@ impl Winograd {
     unsafe fn task(&self, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
         #[cfg(target_arch = "x86_64")]
         match self.isa {
+            Isa::Avx512 if self.precision == Precision::Bf16 => return unsafe { avx512bf16::task(self, x, unit, y, scratch) },
             Isa::Avx512 => return unsafe { avx512::task(self, x, unit, y, scratch) },
             Isa::Avx2 => return unsafe { avx2::task(self, x, unit, y, scratch) },
             Isa::Portable => {}
@@ -189,24 +234,41 @@ macro_rules! kernel {
             pub(super) unsafe fn task(k: &Winograd, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
                 let xis = k.transform_positions();
                 let span = unit.vectors * S::LANES;
-                let (v_len, m_len) = (xis * v_stride(k.c_in, span), xis * m_stride(CP, span));
+                let bf16 = k.precision == Precision::Bf16;
+                // bf16: one 32-bit word holds a pair of input channels
+                let rows = if bf16 { k.c_in.div_ceil(2) } else { k.c_in };
+                let (v_len, m_len) = (xis * v_stride(rows, span), xis * m_stride(CP, span));
                 if scratch.len() < v_len + m_len {
                     scratch.resize(v_len + m_len, 0.0);
                 }
                 let (v, m) = scratch.split_at_mut(v_len);
                 unsafe {
-                    input_transform(k, x, unit, v);
+                    if bf16 {
+                        input_transform_pairs(k, x, unit, v.as_mut_ptr().cast());
+                    } else {
+                        input_transform(k, x, unit, v);
+                    }
                     for block in 0..k.c_out.div_ceil(CO_BLOCK) {
                         for pass in 0..CO_BLOCK / CP {
                             let co0 = block * CO_BLOCK + pass * CP;
                             if co0 >= k.c_out {
                                 break;
                             }
-                            let u = &k.u[(block * xis * k.c_in) * CO_BLOCK + pass * CP..];
-                            match unit.vectors {
-                                1 => product::<1>(k, v, u, m, span),
-                                2 => product::<2>(k, v, u, m, span),
-                                _ => product::<3>(k, v, u, m, span),
+                            if bf16 {
+                                let u = &k.u_pairs[(block * xis * rows) * CO_BLOCK + pass * CP..];
+                                let v: *const u32 = v.as_ptr().cast();
+                                match unit.vectors {
+                                    1 => product_pairs::<1>(k, v, u, m, span),
+                                    2 => product_pairs::<2>(k, v, u, m, span),
+                                    _ => product_pairs::<3>(k, v, u, m, span),
+                                }
+                            } else {
+                                let u = &k.u[(block * xis * k.c_in) * CO_BLOCK + pass * CP..];
+                                match unit.vectors {
+                                    1 => product::<1>(k, v, u, m, span),
+                                    2 => product::<2>(k, v, u, m, span),
+                                    _ => product::<3>(k, v, u, m, span),
+                                }
                             }
                             for c in 0..CP.min(k.c_out - co0) {
                                 output_transform(k, m, c, CP, co0 + c, unit, y);
@@ -221,59 +283,89 @@ macro_rules! kernel {
             $(#[$attr])*
             #[inline]
             unsafe fn input_transform(k: &Winograd, x: &[f32], unit: Unit, v: &mut [f32]) {
+                let span = unit.vectors * S::LANES;
+                let v = v.as_mut_ptr();
+                for ci in 0..k.c_in {
+                    prefetch_rows(k, x, unit, ci + PREFETCH_AHEAD, span);
+                    for vec in 0..unit.vectors {
+                        let at = v.wrapping_add(ci * span + vec * S::LANES);
+                        unsafe { transform_tiles(k, x, unit, ci, vec, |xi, val| val.store(at.add(xi * v_stride(k.c_in, span)))) };
+                    }
+                }
+            }
+
+            /// The bf16 products' `V[ξ][ci / 2][tile]`: words of two input channels' values.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn input_transform_pairs(k: &Winograd, x: &[f32], unit: Unit, v: *mut u32) {
+                let span = unit.vectors * S::LANES;
+                let pairs = k.c_in.div_ceil(2);
+                let mut lo = [unsafe { S::zero() }; 64];
+                for p in 0..pairs {
+                    prefetch_rows(k, x, unit, 2 * p + PREFETCH_AHEAD, span);
+                    prefetch_rows(k, x, unit, 2 * p + 1 + PREFETCH_AHEAD, span);
+                    for vec in 0..unit.vectors {
+                        let at = v.wrapping_add(p * span + vec * S::LANES);
+                        unsafe { transform_tiles(k, x, unit, 2 * p, vec, |xi, val| lo[xi] = val) };
+                        let store = |xi: usize, hi: S| unsafe { S::store_pairs(lo[xi], hi, at.add(xi * v_stride(pairs, span))) };
+                        if 2 * p + 1 < k.c_in {
+                            unsafe { transform_tiles(k, x, unit, 2 * p + 1, vec, store) };
+                        } else {
+                            (0..k.transform_positions()).for_each(|xi| store(xi, unsafe { S::zero() }));
+                        }
+                    }
+                }
+            }
+
+            /// `Bᵀ d B` per axis of input channel `ci` for the unit's vector `vec` of tiles, each
+            /// transform position `ξ` handed to `sink`.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn transform_tiles(k: &Winograd, x: &[f32], unit: Unit, ci: usize, vec: usize, mut sink: impl FnMut(usize, S)) {
                 let [d, h, w] = unit.input;
                 let nz = k.tile_planes();
-                let span = unit.vectors * S::LANES;
-                let chan = d * h * w;
-                for ci in 0..k.c_in {
-                    let xc = x.as_ptr().wrapping_add(ci * chan);
-                    for vec in 0..unit.vectors {
-                        // t[a][b][e]: a input planes, b input rows, e positions along the row after Bᵀ
-                        let mut t = [[[unsafe { S::zero() }; 4]; 4]; 4];
-                        let col0 = 2 * (unit.first_tile + vec * S::LANES) as isize - 1;
-                        // which of the 2·LANES columns each shifted load reads: the same for every row
-                        let cols: [<S as Simd>::Cols; 4] = std::array::from_fn(|j| unsafe { S::cols(col0 + j as isize, w) });
-                        for (a, plane) in t.iter_mut().enumerate().take(nz) {
-                            let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
-                            if z < 0 || z >= d as isize {
-                                continue;
-                            }
-                            for (b, row) in plane.iter_mut().enumerate() {
-                                let r = (2 * unit.ty + b) as isize - 1;
-                                if r < 0 || r >= h as isize {
-                                    continue;
-                                }
-                                let p = xc.wrapping_add((z as usize * h + r as usize) * w);
-                                let q: [S; 4] = std::array::from_fn(|j| unsafe { S::load_even(p, col0 + j as isize, cols[j]) });
-                                *row = bt(q);
+                let xc = x.as_ptr().wrapping_add(ci * d * h * w);
+                // t[a][b][e]: a input planes, b input rows, e positions along the row after Bᵀ
+                let mut t = [[[unsafe { S::zero() }; 4]; 4]; 4];
+                let col0 = 2 * (unit.first_tile + vec * S::LANES) as isize - 1;
+                // which columns the shifted loads read: the same for every row
+                let window = unsafe { S::window(col0, w) };
+                for (a, plane) in t.iter_mut().enumerate().take(nz) {
+                    let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
+                    if z < 0 || z >= d as isize {
+                        continue;
+                    }
+                    for (b, row) in plane.iter_mut().enumerate() {
+                        let r = (2 * unit.ty + b) as isize - 1;
+                        if r < 0 || r >= h as isize {
+                            continue;
+                        }
+                        let p = xc.wrapping_add((z as usize * h + r as usize) * w);
+                        *row = bt(unsafe { S::load_shifts(p, col0, window) });
+                    }
+                }
+                // along rows, then planes
+                for plane in t.iter_mut().take(nz) {
+                    for e in 0..4 {
+                        let col = bt([plane[0][e], plane[1][e], plane[2][e], plane[3][e]]);
+                        for b in 0..4 {
+                            plane[b][e] = col[b];
+                        }
+                    }
+                }
+                if k.three_d {
+                    for b in 0..4 {
+                        for e in 0..4 {
+                            let line = bt([t[0][b][e], t[1][b][e], t[2][b][e], t[3][b][e]]);
+                            for (a, val) in line.into_iter().enumerate() {
+                                sink((a * 4 + b) * 4 + e, val);
                             }
                         }
-                        // along rows, then planes
-                        for plane in t.iter_mut().take(nz) {
-                            for e in 0..4 {
-                                let col = bt([plane[0][e], plane[1][e], plane[2][e], plane[3][e]]);
-                                for b in 0..4 {
-                                    plane[b][e] = col[b];
-                                }
-                            }
-                        }
-                        if k.three_d {
-                            for b in 0..4 {
-                                for e in 0..4 {
-                                    let line = bt([t[0][b][e], t[1][b][e], t[2][b][e], t[3][b][e]]);
-                                    for a in 0..4 {
-                                        t[a][b][e] = line[a];
-                                    }
-                                }
-                            }
-                        }
-                        for (a, plane) in t.iter().enumerate().take(nz) {
-                            for (b, row) in plane.iter().enumerate() {
-                                for (e, val) in row.iter().enumerate() {
-                                    let xi = (a * 4 + b) * 4 + e;
-                                    unsafe { val.store(v.as_mut_ptr().add(xi * v_stride(k.c_in, span) + ci * span + vec * S::LANES)) };
-                                }
-                            }
+                    }
+                } else {
+                    for b in 0..4 {
+                        for e in 0..4 {
+                            sink(b * 4 + e, t[0][b][e]);
                         }
                     }
                 }
@@ -297,6 +389,35 @@ macro_rules! kernel {
                             let wv = unsafe { S::splat(*up.add(c)) };
                             for n in 0..NV {
                                 acc[n][c] = unsafe { xs[n].mul_add(wv, acc[n][c]) };
+                            }
+                        }
+                    }
+                    let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
+                    for (n, row) in acc.iter().enumerate() {
+                        for (c, a) in row.iter().enumerate() {
+                            unsafe { a.store(mx.add(c * span + n * S::LANES)) };
+                        }
+                    }
+                }
+            }
+
+            /// [`product`] with bf16 operands: `v` and `u` hold pairs of input channels per word.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn product_pairs<const NV: usize>(k: &Winograd, v: *const u32, u: &[u32], m: &mut [f32], span: usize) {
+                let (xis, pairs) = (k.transform_positions(), k.c_in.div_ceil(2));
+                for xi in 0..xis {
+                    let mut acc = [[unsafe { S::zero() }; CP]; NV];
+                    let vx = v.wrapping_add(xi * v_stride(pairs, span));
+                    let ux = u.as_ptr().wrapping_add(xi * pairs * CO_BLOCK);
+                    for p in 0..pairs {
+                        let vp = vx.wrapping_add(p * span);
+                        let up = ux.wrapping_add(p * CO_BLOCK);
+                        let xs: [<S as Simd>::Pairs; NV] = std::array::from_fn(|n| unsafe { S::load_pairs(vp.add(n * S::LANES)) });
+                        for c in 0..CP {
+                            let wv = unsafe { *up.add(c) };
+                            for n in 0..NV {
+                                acc[n][c] = unsafe { acc[n][c].dot_pairs(xs[n], wv) };
                             }
                         }
                     }
@@ -392,7 +513,47 @@ kernel!(portable, Portable, 8);
 #[cfg(target_arch = "x86_64")]
 kernel!(avx512, Avx512, 8, #[target_feature(enable = "avx512f")]);
 #[cfg(target_arch = "x86_64")]
+kernel!(avx512bf16, Avx512, 8, #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]);
+#[cfg(target_arch = "x86_64")]
 kernel!(avx2, Avx2, 4, #[target_feature(enable = "avx2,fma")]);
+
+/// Input channels ahead of the one being transformed whose rows are fetched into the cache.
+const PREFETCH_AHEAD: usize = 1;
+
+/// Asks the cache for the input rows of channel `ci` that the unit's input transform reads: the
+/// rows of one channel lie far apart (a plane apart, then a row apart), so the hardware's stream
+/// prefetchers do not see them coming, and the transform waited on memory for half its time.
+#[inline(always)]
+fn prefetch_rows(k: &Winograd, x: &[f32], unit: Unit, ci: usize, span: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if ci >= k.c_in {
+            return;
+        }
+        let [d, h, w] = unit.input;
+        let first = (2 * unit.first_tile).saturating_sub(1);
+        let last = (2 * (unit.first_tile + span) + 2).min(w);
+        let xc = x.as_ptr().wrapping_add(ci * d * h * w);
+        for a in 0..k.tile_planes() {
+            let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
+            if z < 0 || z >= d as isize {
+                continue;
+            }
+            for b in 0..4 {
+                let r = (2 * unit.ty + b) as isize - 1;
+                if r < 0 || r >= h as isize {
+                    continue;
+                }
+                let row = xc.wrapping_add((z as usize * h + r as usize) * w);
+                for col in (first..last).step_by(16) {
+                    // SAFETY: a hint; the address lies inside `x`
+                    unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(row.wrapping_add(col).cast()) };
+                }
+                unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(row.wrapping_add(last - 1).cast()) };
+            }
+        }
+    }
+}
 
 /// Floats between the transformed input of two transform positions `ξ`, and between their
 /// products: a cache line more than the data, since the input transform writes all 64 positions
@@ -441,11 +602,34 @@ trait Simd: Copy {
     /// Which of the `2 · LANES` columns from `start` lie in a row of `limit` (lane masks).
     type Cols: Copy;
     unsafe fn cols(start: isize, limit: usize) -> Self::Cols;
-    /// Lanes `l` hold `row[start + 2 l]`, zero where that column is outside the row (the address
-    /// is then never read); `cols` is `cols(start, row length)`.
-    unsafe fn load_even(row: *const f32, start: isize, cols: Self::Cols) -> Self;
+    /// Which of the `2 · LANES + 3` columns from `start` lie in a row of `limit`.
+    type Window: Copy;
+    unsafe fn window(start: isize, limit: usize) -> Self::Window;
+    /// `q[j]`'s lanes `l` hold `row[start + j + 2 l]` (`j` < 4), zero where that column is
+    /// outside the row (the address is then never read); `window` is `window(start, row length)`.
+    unsafe fn load_shifts(row: *const f32, start: isize, window: Self::Window) -> [Self; 4];
     /// Writes `even` to columns `start + 2 l` and `odd` to `start + 2 l + 1`, those in the row.
     unsafe fn store_pair(row: *mut f32, start: usize, cols: Self::Cols, even: Self, odd: Self);
+    /// `LANES` words of two bf16 values each (the bf16 products' operands).
+    type Pairs: Copy;
+    unsafe fn load_pairs(p: *const u32) -> Self::Pairs;
+    /// Word `l` at `p`: [`precision::pair`]`(lo[l], hi[l])`.
+    unsafe fn store_pairs(lo: Self, hi: Self, p: *mut u32);
+    /// Lane `l`: [`precision::dot_pair`]`(self[l], x[l], w)`.
+    unsafe fn dot_pairs(self, x: Self::Pairs, w: u32) -> Self;
+}
+
+/// [`Simd`]'s bf16 operations as plain loops over `L` lanes.
+#[inline(always)]
+unsafe fn store_pairs_lanes<const L: usize>(lo: [f32; L], hi: [f32; L], p: *mut u32) {
+    for l in 0..L {
+        unsafe { *p.add(l) = precision::pair(lo[l], hi[l]) };
+    }
+}
+
+#[inline(always)]
+fn dot_pairs_lanes<const L: usize>(acc: [f32; L], x: [u32; L], w: u32) -> [f32; L] {
+    std::array::from_fn(|l| precision::dot_pair(acc[l], x[l], w))
 }
 
 /// Plain loops (CPUs without the vectors; the tests' reference for the algorithm itself).
@@ -493,12 +677,19 @@ impl Simd for Portable {
     unsafe fn max(self, o: Self) -> Self {
         Portable(std::array::from_fn(|i| self.0[i].max(o.0[i])))
     }
+    type Window = usize;
     #[inline(always)]
-    unsafe fn load_even(row: *const f32, start: isize, limit: usize) -> Self {
-        Portable(std::array::from_fn(|l| {
-            let c = start + 2 * l as isize;
-            if c >= 0 && (c as usize) < limit { unsafe { *row.offset(c) } } else { 0.0 }
-        }))
+    unsafe fn window(_start: isize, limit: usize) -> usize {
+        limit
+    }
+    #[inline(always)]
+    unsafe fn load_shifts(row: *const f32, start: isize, limit: usize) -> [Self; 4] {
+        std::array::from_fn(|j| {
+            Portable(std::array::from_fn(|l| {
+                let c = start + (j + 2 * l) as isize;
+                if c >= 0 && (c as usize) < limit { unsafe { *row.offset(c) } } else { 0.0 }
+            }))
+        })
     }
     #[inline(always)]
     unsafe fn store_pair(row: *mut f32, start: usize, limit: usize, even: Self, odd: Self) {
@@ -510,6 +701,19 @@ impl Simd for Portable {
                 }
             }
         }
+    }
+    type Pairs = [u32; 8];
+    #[inline(always)]
+    unsafe fn load_pairs(p: *const u32) -> [u32; 8] {
+        std::array::from_fn(|l| unsafe { *p.add(l) })
+    }
+    #[inline(always)]
+    unsafe fn store_pairs(lo: Self, hi: Self, p: *mut u32) {
+        unsafe { store_pairs_lanes(lo.0, hi.0, p) }
+    }
+    #[inline(always)]
+    unsafe fn dot_pairs(self, x: [u32; 8], w: u32) -> Self {
+        Portable(dot_pairs_lanes(self.0, x, w))
     }
 }
 
@@ -577,14 +781,26 @@ impl Simd for Avx512 {
     unsafe fn max(self, o: Self) -> Self {
         Avx512(_mm512_max_ps(self.0, o.0))
     }
+    type Window = [__mmask16; 3];
     #[inline]
     #[target_feature(enable = "avx512f")]
-    unsafe fn load_even(row: *const f32, start: isize, cols: [__mmask16; 2]) -> Self {
+    unsafe fn window(start: isize, limit: usize) -> [__mmask16; 3] {
+        [mask16(start, limit), mask16(start + 16, limit), mask16(start + 32, limit)]
+    }
+    /// Three loads for the 35 columns, then each shift a permute of two of them (eight loads
+    /// when each shift loaded its own 32 columns).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn load_shifts(row: *const f32, start: isize, window: [__mmask16; 3]) -> [Self; 4] {
         let p = row.wrapping_offset(start);
-        let lo = unsafe { _mm512_maskz_loadu_ps(cols[0], p) };
-        let hi = unsafe { _mm512_maskz_loadu_ps(cols[1], p.wrapping_add(16)) };
+        let [a, b, c] = std::array::from_fn(|k| unsafe { _mm512_maskz_loadu_ps(window[k], p.wrapping_add(16 * k)) });
         let even = _mm512_setr_epi32(0, 2, 4, 6, 8, 10, 12, 14, 16, 18, 20, 22, 24, 26, 28, 30);
-        Avx512(_mm512_permutex2var_ps(lo, even, hi))
+        let odd = _mm512_setr_epi32(1, 3, 5, 7, 9, 11, 13, 15, 17, 19, 21, 23, 25, 27, 29, 31);
+        // lanes 1..15 of the shift two columns back, then c's first (second) column
+        let next = |k: i32| _mm512_setr_epi32(1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16 + k);
+        let (q0, q1) = (_mm512_permutex2var_ps(a, even, b), _mm512_permutex2var_ps(a, odd, b));
+        let (q2, q3) = (_mm512_permutex2var_ps(q0, next(0), c), _mm512_permutex2var_ps(q1, next(1), c));
+        [Avx512(q0), Avx512(q1), Avx512(q2), Avx512(q3)]
     }
     #[inline]
     #[target_feature(enable = "avx512f")]
@@ -596,6 +812,24 @@ impl Simd for Avx512 {
             _mm512_mask_storeu_ps(p, cols[0], _mm512_permutex2var_ps(even.0, first, odd.0));
             _mm512_mask_storeu_ps(p.wrapping_add(16), cols[1], _mm512_permutex2var_ps(even.0, second, odd.0));
         }
+    }
+    type Pairs = __m512i;
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn load_pairs(p: *const u32) -> __m512i {
+        unsafe { _mm512_loadu_si512(p.cast()) }
+    }
+    // called only where `Winograd::check_precision` found the CPU's AVX512-BF16
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    unsafe fn store_pairs(lo: Self, hi: Self, p: *mut u32) {
+        unsafe { _mm512_storeu_si512(p.cast(), precision::interleave(lo.0, hi.0)) }
+    }
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512bw,avx512bf16")]
+    unsafe fn dot_pairs(self, x: __m512i, w: u32) -> Self {
+        let (x, w) = unsafe { (std::mem::transmute::<__m512i, __m512bh>(x), std::mem::transmute::<__m512i, __m512bh>(_mm512_set1_epi32(w as i32))) };
+        Avx512(_mm512_dpbf16_ps(self.0, x, w))
     }
 }
 
@@ -664,15 +898,16 @@ impl Simd for Avx2 {
     unsafe fn max(self, o: Self) -> Self {
         Avx2(_mm256_max_ps(self.0, o.0))
     }
+    type Window = [[(__m256i, bool); 2]; 4];
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn load_even(row: *const f32, start: isize, cols: [(__m256i, bool); 2]) -> Self {
-        let p = row.wrapping_offset(start);
-        let ld = |at: *const f32, (m, full): (__m256i, bool)| unsafe { if full { _mm256_loadu_ps(at) } else { _mm256_maskload_ps(at, m) } };
-        let (lo, hi) = (ld(p, cols[0]), ld(p.wrapping_add(8), cols[1]));
-        // lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6, then the 64-bit pairs in order
-        let s = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
-        Avx2(_mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(s))))
+    unsafe fn window(start: isize, limit: usize) -> Self::Window {
+        std::array::from_fn(|j| unsafe { Self::cols(start + j as isize, limit) })
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn load_shifts(row: *const f32, start: isize, window: Self::Window) -> [Self; 4] {
+        std::array::from_fn(|j| unsafe { Self::load_even(row, start + j as isize, window[j]) })
     }
     #[inline]
     #[target_feature(enable = "avx2,fma")]
@@ -694,6 +929,40 @@ impl Simd for Avx2 {
             }
         }
     }
+    // AVX2 has no bf16 products (`check_precision` refuses them): the loops keep the trait whole
+    type Pairs = [u32; 8];
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn load_pairs(p: *const u32) -> [u32; 8] {
+        std::array::from_fn(|l| unsafe { *p.add(l) })
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn store_pairs(lo: Self, hi: Self, p: *mut u32) {
+        let lanes = |v: __m256| unsafe { std::mem::transmute::<__m256, [f32; 8]>(v) };
+        unsafe { store_pairs_lanes::<8>(lanes(lo.0), lanes(hi.0), p) }
+    }
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn dot_pairs(self, x: [u32; 8], w: u32) -> Self {
+        let acc = unsafe { std::mem::transmute::<__m256, [f32; 8]>(self.0) };
+        Avx2(unsafe { std::mem::transmute::<[f32; 8], __m256>(dot_pairs_lanes::<8>(acc, x, w)) })
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+impl Avx2 {
+    /// Lanes `l` hold `row[start + 2 l]`, zero where that column is outside the row.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn load_even(row: *const f32, start: isize, cols: [(__m256i, bool); 2]) -> Self {
+        let p = row.wrapping_offset(start);
+        let ld = |at: *const f32, (m, full): (__m256i, bool)| unsafe { if full { _mm256_loadu_ps(at) } else { _mm256_maskload_ps(at, m) } };
+        let (lo, hi) = (ld(p, cols[0]), ld(p.wrapping_add(8), cols[1]));
+        // lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6, then the 64-bit pairs in order
+        let s = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
+        Avx2(_mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(s))))
+    }
 }
 
 #[cfg(test)]
@@ -702,9 +971,10 @@ mod tests {
     use super::super::direct_conv_kernel::DirectConv;
     use super::*;
 
-    /// The largest difference from the direct kernel (portable loops: a plain sum over taps),
-    /// relative to the output's largest magnitude, on every instruction set this CPU runs.
-    fn worst_against_direct(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64) -> Vec<(Isa, f32)> {
+    /// The direct kernel's output (portable loops: a plain sum over taps), and Winograd's on
+    /// every instruction set this CPU runs in `precision` (bf16: where it runs).
+    #[allow(clippy::type_complexity)]
+    fn outputs(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, precision: Precision) -> (Vec<f32>, Vec<(Isa, Vec<f32>)>) {
         let kernel = if three_d { [3, 3, 3] } else { [1, 3, 3] };
         let pad = if three_d { [1, 1, 1] } else { [0, 1, 1] };
         let taps: usize = kernel.iter().product();
@@ -721,36 +991,72 @@ mod tests {
         direct.run(&x, input, &mut want, None).unwrap();
         let wino = Winograd::new(&weight, c_out, c_in, three_d, bias, scale, shift, relu).unwrap();
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
-        let peak = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
-        Isa::supported()
+        let got = Isa::supported()
             .into_iter()
-            .map(|isa| {
+            .filter_map(|isa| {
+                let conv = wino.clone().with_isa(isa).unwrap().with_precision(precision).ok()?;
                 let mut got = vec![f32::NAN; want.len()];
-                wino.clone().with_isa(isa).unwrap().run(&x, input, &mut got, Some(&pool)).unwrap();
-                // NaN (a cell no task wrote) wins the fold
-                let worst = want.iter().zip(&got).map(|(a, b)| (a - b).abs() / peak).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) });
-                (isa, worst)
+                conv.run(&x, input, &mut got, Some(&pool)).unwrap();
+                Some((isa, got))
             })
-            .collect()
+            .collect();
+        (want, got)
     }
+
+    /// The largest difference of `got` from `want`, relative to `want`'s largest magnitude; NaN
+    /// (a cell no task wrote) wins.
+    fn worst(want: &[f32], got: &[f32]) -> f32 {
+        let peak = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1e-6);
+        want.iter().zip(got).map(|(a, b)| (a - b).abs() / peak).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) })
+    }
+
+    fn worst_against_direct(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64) -> Vec<(Isa, f32)> {
+        let (want, got) = outputs(c_in, c_out, three_d, input, relu, seed, Precision::Fp32);
+        got.into_iter().map(|(isa, got)| (isa, worst(&want, &got))).collect()
+    }
+
+    /// Odd and even extents (a last tile half outside), widths below one vector, across the
+    /// 3-vector task and its remainder, one plane, channel counts that leave a partial block
+    /// (and, for bf16, an odd channel count: a half-empty last pair).
+    const CASES: [(&str, usize, usize, bool, [usize; 3], bool); 6] = [
+        ("3-D 32->32", 32, 32, true, [5, 6, 70], true),
+        ("3-D odd extents", 5, 12, true, [3, 7, 13], false),
+        ("3-D one plane, narrow", 3, 8, true, [1, 2, 3], true),
+        ("3-D wide rows", 4, 16, true, [2, 3, 200], false),
+        ("2-D 64->64", 64, 64, false, [1, 9, 41], true),
+        ("2-D odd", 7, 20, false, [1, 5, 97], false),
+    ];
 
     #[test]
     fn matches_the_direct_convolution() {
-        // odd and even extents (a last tile half outside), widths below one vector, across the
-        // 3-vector task and its remainder, one plane, channel counts that leave a partial block
-        let cases = [
-            ("3-D 32->32", 32, 32, true, [5, 6, 70], true),
-            ("3-D odd extents", 5, 12, true, [3, 7, 13], false),
-            ("3-D one plane, narrow", 3, 8, true, [1, 2, 3], true),
-            ("3-D wide rows", 4, 16, true, [2, 3, 200], false),
-            ("2-D 64->64", 64, 64, false, [1, 9, 41], true),
-            ("2-D odd", 7, 20, false, [1, 5, 97], false),
-        ];
-        for (what, c_in, c_out, three_d, input, relu) in cases {
+        for (what, c_in, c_out, three_d, input, relu) in CASES {
             for (isa, e) in worst_against_direct(c_in, c_out, three_d, input, relu, 17) {
                 // float sums in another order through transforms with entries 0, ±1, ±½
                 assert!(e < 2e-6 * (c_in as f32).sqrt() * 4.0, "{what}: relative error {e} ({isa})");
             }
+        }
+    }
+
+    /// bf16 products: the emulation (portable loops) rounds as bf16 does (off the fp32 result by
+    /// about bf16's 2^-8, and no more), and the vector kernel computes what it emulates.
+    #[test]
+    fn bf16_products_match_their_emulation() {
+        let mut vector_checked = false;
+        for (what, c_in, c_out, three_d, input, relu) in CASES {
+            let (want, got) = outputs(c_in, c_out, three_d, input, relu, 29, Precision::Bf16);
+            let emulated = &got.iter().find(|(isa, _)| *isa == Isa::Portable).expect("the portable loops run bf16 everywhere").1;
+            let off = worst(&want, emulated);
+            assert!(off > 1e-4 && off < 1e-2, "{what}: emulated bf16 off the fp32 direct kernel by {off}");
+            for (isa, out) in got.iter().filter(|(isa, _)| *isa != Isa::Portable) {
+                let e = worst(emulated, out);
+                assert!(e < 2e-6 * (c_in as f32).sqrt() * 4.0, "{what}: {isa} bf16 off its emulation by {e}");
+                vector_checked = true;
+            }
+        }
+        assert_eq!(vector_checked, precision::bf16_units(), "the vector kernel runs bf16 exactly where the CPU has it");
+        let conv = Winograd::new(&[0.5; 8 * 9], 8, 1, false, vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap();
+        if Isa::Avx2.runs_here() {
+            assert!(conv.clone().with_isa(Isa::Avx2).unwrap().with_precision(Precision::Bf16).unwrap_err().contains("AVX512-BF16"));
         }
     }
 
