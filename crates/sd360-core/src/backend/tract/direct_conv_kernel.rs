@@ -288,6 +288,7 @@ impl DirectConv {
             // (3 or 6) vectors of input that are inside the row
             let mut start = [0isize; MAX_ROW_TAPS];
             let mut load = [[0 as __mmask16; 6]; MAX_ROW_TAPS];
+            let window = row_window(start_column(w0 * STRIDE, self.pad_begin[2]), (TILE * STRIDE + (kw - 1) * self.dilation[2]) as isize, iw);
             for kx in 0..kw {
                 start[kx] = (w0 * STRIDE) as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
                 for u in 0..3 * STRIDE {
@@ -325,6 +326,7 @@ impl DirectConv {
                     // even and odd input channels in separate sums for 6 chains of FMAs.
                     let mut acc = [[_mm512_setzero_ps(); 3]; 2];
                     for ci in 0..self.c_in {
+                        prefetch_rows(x, ci + 1, self.c_in, chan_in, taps, window);
                         let (xc, wc) = (x.add(ci * chan_in), wb.add(ci * ktaps * CO_BLOCK));
                         let sums = &mut acc[ci & 1];
                         for &(t, roff) in taps {
@@ -343,6 +345,7 @@ impl DirectConv {
                 } else {
                     let mut acc = [[_mm512_setzero_ps(); CO_BLOCK]; 3];
                     for ci in 0..self.c_in {
+                        prefetch_rows(x, ci + 1, self.c_in, chan_in, taps, window);
                         let xc = x.add(ci * chan_in);
                         let wc = wb.add(ci * ktaps * CO_BLOCK);
                         for &(t, roff) in taps {
@@ -407,6 +410,7 @@ impl DirectConv {
         let mut full = [[false; 6]; MAX_ROW_TAPS];
         let mut w0 = 0;
         while w0 < own {
+            let window = row_window(start_column(w0 * STRIDE, self.pad_begin[2]), (TILE_AVX2 * STRIDE + (kw - 1) * self.dilation[2]) as isize, iw);
             for kx in 0..kw {
                 start[kx] = (w0 * STRIDE) as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
                 for u in 0..3 * STRIDE {
@@ -449,6 +453,7 @@ impl DirectConv {
                         // one channel: one FMA per load, as in the AVX-512 tile
                         let mut acc = [[_mm256_setzero_ps(); 3]; 2];
                         for ci in 0..self.c_in {
+                            prefetch_rows(x, ci + 1, self.c_in, chan_in, taps, window);
                             let (xc, wc) = (x.add(ci * chan_in), wb.add(ci * ktaps * CO_BLOCK));
                             let sums = &mut acc[ci & 1];
                             for &(t, roff) in taps {
@@ -467,6 +472,7 @@ impl DirectConv {
                     } else {
                         let mut acc = [[_mm256_setzero_ps(); CO_AVX2]; 3];
                         for ci in 0..self.c_in {
+                            prefetch_rows(x, ci + 1, self.c_in, chan_in, taps, window);
                             let xc = x.add(ci * chan_in);
                             let wc = wb.add(ci * ktaps * CO_BLOCK + pass * CO_AVX2);
                             for &(t, roff) in taps {
@@ -649,6 +655,40 @@ impl SharedOut {
 
 /// Lanes `[lo, hi)` of a `width`-lane vector whose first element sits at column `start` (may be
 /// negative) of a row of `limit` columns.
+fn start_column(first_input: usize, pad: usize) -> isize {
+    first_input as isize - pad as isize
+}
+
+/// The columns `[start, start + len)` of a row of `limit`, clipped to the row.
+fn row_window(start: isize, len: isize, limit: usize) -> (usize, usize) {
+    (start.clamp(0, limit as isize) as usize, (start + len).clamp(0, limit as isize) as usize)
+}
+
+/// Asks the cache for the tile's input rows (`window`: their columns) of channel `ci`, one
+/// channel ahead of the sums: the rows of one output row's taps lie a plane or a row apart in
+/// each channel, too many streams for the hardware prefetchers, and without this the kernel
+/// waited on its loads (a 32 -> 1 layer at 512x1024: 55 % of its time on one load).
+#[inline(always)]
+fn prefetch_rows(x: *const f32, ci: usize, c_in: usize, chan_in: usize, taps: &[(usize, usize)], window: (usize, usize)) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let (first, last) = window;
+        if ci >= c_in || first >= last {
+            return;
+        }
+        let xc = x.wrapping_add(ci * chan_in);
+        for &(_, roff) in taps {
+            let row = xc.wrapping_add(roff);
+            for col in (first..last).step_by(16) {
+                // SAFETY: a hint; the address lies inside the input
+                unsafe { _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(col).cast()) };
+            }
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(last - 1).cast()) };
+        }
+    }
+}
+
 pub(super) fn lane_range(start: isize, limit: usize, width: isize) -> (usize, usize) {
     let lo = (-start).clamp(0, width);
     let hi = (limit as isize - start).clamp(0, width);
