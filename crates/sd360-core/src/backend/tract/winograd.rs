@@ -518,7 +518,7 @@ kernel!(avx512bf16, Avx512, 8, #[target_feature(enable = "avx512f,avx512bw,avx51
 kernel!(avx2, Avx2, 4, #[target_feature(enable = "avx2,fma")]);
 
 /// Input channels ahead of the one being transformed whose rows are fetched into the cache.
-const PREFETCH_AHEAD: usize = 1;
+const PREFETCH_AHEAD: usize = 2;
 
 /// Asks the cache for the input rows of channel `ci` that the unit's input transform reads: the
 /// rows of one channel lie far apart (a plane apart, then a row apart), so the hardware's stream
