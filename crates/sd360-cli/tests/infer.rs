@@ -18,6 +18,14 @@ fn p(s: &str) -> &Path {
     Path::new(s)
 }
 
+/// `sd360 infer` of the fixture pair with the fixture model, and `flags`.
+fn fixture_infer(flags: &[&Path]) -> Output {
+    let (top, bottom, model) = (repo("tests/fixtures/top.png"), repo("tests/fixtures/bottom.png"), repo("tests/fixtures/tiny.onnx"));
+    let mut args = vec![p("infer"), &top, &bottom, p("--model"), &model];
+    args.extend_from_slice(flags);
+    sd360(&args)
+}
+
 /// Runs the fixture pair through the CLI on `backend` and returns the disparity's 99.9 % quantile
 /// of |CLI − PyTorch| and the stderr.
 fn fixture_through_the_cli(backend: &str) -> (f32, String) {
@@ -27,21 +35,7 @@ fn fixture_through_the_cli(backend: &str) -> (f32, String) {
     let dir = tempfile::tempdir().unwrap();
     let disp = dir.path().join("disp.npy");
     let depth = dir.path().join("depth.exr");
-    let o = sd360(&[
-        p("infer"),
-        &repo("tests/fixtures/top.png"),
-        &repo("tests/fixtures/bottom.png"),
-        p("--model"),
-        &repo("tests/fixtures/tiny.onnx"),
-        p("-o"),
-        &depth,
-        p("--disparity"),
-        &disp,
-        p("--threads"),
-        p("2"),
-        p("--backend"),
-        p(backend),
-    ]);
+    let o = fixture_infer(&[p("-o"), &depth, p("--disparity"), &disp, p("--threads"), p("2"), p("--backend"), p(backend)]);
     let stderr = String::from_utf8_lossy(&o.stderr).into_owned();
     assert!(o.status.success(), "{stderr}");
     let got = maps::read_map(&disp, MapKind::Disparity).unwrap();
@@ -77,19 +71,7 @@ fn precision_bf16_runs_where_the_cpu_has_it() {
     let dir = tempfile::tempdir().unwrap();
     let disp = dir.path().join("disp.npy");
     let run = |backend: &str| {
-        let o = sd360(&[
-            p("infer"),
-            &repo("tests/fixtures/top.png"),
-            &repo("tests/fixtures/bottom.png"),
-            p("--model"),
-            &repo("tests/fixtures/tiny.onnx"),
-            p("--disparity"),
-            &disp,
-            p("--precision"),
-            p("bf16"),
-            p("--backend"),
-            p(backend),
-        ]);
+        let o = fixture_infer(&[p("--disparity"), &disp, p("--precision"), p("bf16"), p("--backend"), p(backend)]);
         (o.status.success(), String::from_utf8_lossy(&o.stderr).into_owned())
     };
     let (ok, stderr) = run("cpu");
