@@ -387,6 +387,14 @@ impl PartialEq for DirectConvOp {
 impl Eq for DirectConvOp {}
 
 impl DirectConvOp {
+    /// The ONNX op type, except that profiles tell Winograd nodes from direct ones.
+    fn op_name(&self) -> StaticName {
+        match &*self.kernel {
+            Kernel::Winograd(_) => "Sd360Winograd".into(),
+            _ => self.kernel.op_type().into(),
+        }
+    }
+
     /// (depth, height, width) of an input shape.
     fn volume(&self, shape: &[usize]) -> [usize; 3] {
         if self.spatial == 2 { [1, shape[2], shape[3]] } else { [shape[2], shape[3], shape[4]] }
@@ -404,11 +412,7 @@ impl DirectConvOp {
 
 impl Expansion for DirectConvOp {
     fn name(&self) -> StaticName {
-        // the ONNX op type, except that profiles tell Winograd nodes from direct ones
-        match &*self.kernel {
-            Kernel::Winograd(_) => "Sd360Winograd".into(),
-            _ => self.kernel.op_type().into(),
-        }
+        self.op_name()
     }
 
     fn rules<'r, 'p: 'r, 's: 'r>(&'s self, s: &mut Solver<'r>, inputs: &'p [TensorProxy], outputs: &'p [TensorProxy]) -> InferenceResult {
@@ -434,11 +438,7 @@ impl Expansion for DirectConvOp {
 
 impl Op for DirectConvOp {
     fn name(&self) -> StaticName {
-        // the ONNX op type, except that profiles tell Winograd nodes from direct ones
-        match &*self.kernel {
-            Kernel::Winograd(_) => "Sd360Winograd".into(),
-            _ => self.kernel.op_type().into(),
-        }
+        self.op_name()
     }
 
     fn info(&self) -> TractResult<Vec<String>> {
