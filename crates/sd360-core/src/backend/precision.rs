@@ -156,7 +156,10 @@ mod tests {
                 let (xp, wp) = (pair(x[(2 * j) % 16], x[(2 * j + 1) % 16]), pair(w[(2 * j) % 16], w[(2 * j + 1) % 16]));
                 assert_eq!(got_pairs[j], pair(x[j], w[j]), "conversion, lane {j}");
                 let want = dot_pair(acc[j], xp, wp);
-                assert!((got[j] - want).abs() <= 2.0 * f32::EPSILON * want.abs().max(1.0), "dot, lane {j}: {} against {want}", got[j]);
+                // a CPU that rounds once where the definition rounds twice differs by an ulp of
+                // the terms' magnitude, not of the (possibly cancelled) result
+                let terms = acc[j].abs() + dot_pair(0.0, xp & 0x7fff_7fff, wp & 0x7fff_7fff);
+                assert!((got[j] - want).abs() <= 2.0 * f32::EPSILON * terms, "dot, lane {j}: {} against {want}", got[j]);
             }
         }
     }
