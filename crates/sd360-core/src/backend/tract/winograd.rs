@@ -16,6 +16,9 @@
 //!
 //! Numbers: F(2, 3)'s transforms have only 0, ±1 and ±½ entries, so the result differs from the
 //! direct kernel's by float rounding (relative 1e-6 on the network's layers, see the tests).
+//! With bf16 products ([`Precision::Bf16`], AVX512-BF16) `U` and `V` hold pairs of input
+//! channels as bf16 in one 32-bit word and `vdpbf16ps` sums both products into an fp32 lane;
+//! everything else stays fp32 (see [`super::precision`]).
 
 use std::cell::RefCell;
 
