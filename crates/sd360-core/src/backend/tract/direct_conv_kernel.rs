@@ -288,7 +288,6 @@ impl DirectConv {
             // (3 or 6) vectors of input that are inside the row
             let mut start = [0isize; MAX_ROW_TAPS];
             let mut load = [[0 as __mmask16; 6]; MAX_ROW_TAPS];
-            let window = row_window(start_column(w0 * STRIDE, self.pad_begin[2]), (TILE * STRIDE + (kw - 1) * self.dilation[2]) as isize, iw);
             for kx in 0..kw {
                 start[kx] = (w0 * STRIDE) as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
                 for u in 0..3 * STRIDE {
@@ -298,6 +297,7 @@ impl DirectConv {
                     }
                 }
             }
+            let window = row_window(start[0], (TILE * STRIDE + (kw - 1) * self.dilation[2]) as isize, iw);
             // 3 vectors of input for column tap `kx` of row `xr`; masked-off lanes are never
             // read, so the address may lie outside
             let inputs = |xr: *const f32, kx: usize| -> [__m512; 3] {
@@ -410,7 +410,6 @@ impl DirectConv {
         let mut full = [[false; 6]; MAX_ROW_TAPS];
         let mut w0 = 0;
         while w0 < own {
-            let window = row_window(start_column(w0 * STRIDE, self.pad_begin[2]), (TILE_AVX2 * STRIDE + (kw - 1) * self.dilation[2]) as isize, iw);
             for kx in 0..kw {
                 start[kx] = (w0 * STRIDE) as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
                 for u in 0..3 * STRIDE {
@@ -419,6 +418,7 @@ impl DirectConv {
                     full[kx][u] = lo == 0 && hi == 8;
                 }
             }
+            let window = row_window(start[0], (TILE_AVX2 * STRIDE + (kw - 1) * self.dilation[2]) as isize, iw);
             macro_rules! ld {
                 ($p:expr, $kx:expr, $u:expr) => {{
                     // masked-off lanes are never read, so the address may lie outside
@@ -653,12 +653,6 @@ impl SharedOut {
     }
 }
 
-/// Lanes `[lo, hi)` of a `width`-lane vector whose first element sits at column `start` (may be
-/// negative) of a row of `limit` columns.
-fn start_column(first_input: usize, pad: usize) -> isize {
-    first_input as isize - pad as isize
-}
-
 /// The columns `[start, start + len)` of a row of `limit`, clipped to the row.
 fn row_window(start: isize, len: isize, limit: usize) -> (usize, usize) {
     (start.clamp(0, limit as isize) as usize, (start + len).clamp(0, limit as isize) as usize)
@@ -669,26 +663,36 @@ fn row_window(start: isize, len: isize, limit: usize) -> (usize, usize) {
 /// each channel, too many streams for the hardware prefetchers, and without this the kernel
 /// waited on its loads (a 32 -> 1 layer at 512x1024: 55 % of its time on one load).
 #[inline(always)]
-fn prefetch_rows(x: *const f32, ci: usize, c_in: usize, chan_in: usize, taps: &[(usize, usize)], window: (usize, usize)) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-        let (first, last) = window;
-        if ci >= c_in || first >= last {
-            return;
-        }
-        let xc = x.wrapping_add(ci * chan_in);
-        for &(_, roff) in taps {
-            let row = xc.wrapping_add(roff);
-            for col in (first..last).step_by(16) {
-                // SAFETY: a hint; the address lies inside the input
-                unsafe { _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(col).cast()) };
-            }
-            unsafe { _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(last - 1).cast()) };
-        }
+fn prefetch_rows(x: *const f32, ci: usize, c_in: usize, chan_in: usize, taps: &[(usize, usize)], (first, last): (usize, usize)) {
+    if ci >= c_in {
+        return;
+    }
+    let xc = x.wrapping_add(ci * chan_in);
+    for &(_, roff) in taps {
+        prefetch_columns(xc.wrapping_add(roff), first, last);
     }
 }
 
+/// Asks the cache for columns `[first, last)` of `row` (every cache line of them); a hint only,
+/// nothing on CPUs other than x86-64.
+#[inline(always)]
+pub(super) fn prefetch_columns(row: *const f32, first: usize, last: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        if first >= last {
+            return;
+        }
+        for col in (first..last).step_by(16) {
+            // SAFETY: a hint; the callers' columns lie inside the row
+            unsafe { _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(col).cast()) };
+        }
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(row.wrapping_add(last - 1).cast()) };
+    }
+}
+
+/// Lanes `[lo, hi)` of a `width`-lane vector whose first element sits at column `start` (may be
+/// negative) of a row of `limit` columns.
 pub(super) fn lane_range(start: isize, limit: usize, width: isize) -> (usize, usize) {
     let lo = (-start).clamp(0, width);
     let hi = (limit as isize - start).clamp(0, width);

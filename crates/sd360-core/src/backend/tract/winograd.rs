@@ -22,7 +22,7 @@
 
 use std::cell::RefCell;
 
-use super::direct_conv_kernel::{lane_range, SharedOut, CO_BLOCK};
+use super::direct_conv_kernel::{lane_range, prefetch_columns, SharedOut, CO_BLOCK};
 use super::isa::Isa;
 use super::precision::{self, Precision};
 
@@ -162,6 +162,21 @@ impl Winograd {
     /// Input planes of a tile (4 in 3-D; 2-D convolutions leave depth alone).
     fn tile_planes(&self) -> usize {
         if self.three_d { 4 } else { 1 }
+    }
+
+    /// The input rows of the unit's tiles inside the volume: (tile plane `a`, tile row `b`, the
+    /// row's offset in a channel). Rows outside add zeros.
+    #[inline(always)]
+    fn tile_rows(&self, unit: Unit) -> impl Iterator<Item = (usize, usize, usize)> {
+        let [d, h, w] = unit.input;
+        let three_d = self.three_d;
+        (0..self.tile_planes()).flat_map(move |a| {
+            let z = if three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
+            (0..4).filter_map(move |b| {
+                let r = (2 * unit.ty + b) as isize - 1;
+                ((0..d as isize).contains(&z) && (0..h as isize).contains(&r)).then(|| (a, b, (z as usize * h + r as usize) * w))
+            })
+        })
     }
 
     fn transform_positions(&self) -> usize {
@@ -333,19 +348,8 @@ macro_rules! kernel {
                 let col0 = 2 * (unit.first_tile + vec * S::LANES) as isize - 1;
                 // which columns the shifted loads read: the same for every row
                 let window = unsafe { S::window(col0, w) };
-                for (a, plane) in t.iter_mut().enumerate().take(nz) {
-                    let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
-                    if z < 0 || z >= d as isize {
-                        continue;
-                    }
-                    for (b, row) in plane.iter_mut().enumerate() {
-                        let r = (2 * unit.ty + b) as isize - 1;
-                        if r < 0 || r >= h as isize {
-                            continue;
-                        }
-                        let p = xc.wrapping_add((z as usize * h + r as usize) * w);
-                        *row = bt(unsafe { S::load_shifts(p, col0, window) });
-                    }
+                for (a, b, offset) in k.tile_rows(unit) {
+                    t[a][b] = bt(unsafe { S::load_shifts(xc.wrapping_add(offset), col0, window) });
                 }
                 // along rows, then planes
                 for plane in t.iter_mut().take(nz) {
@@ -395,11 +399,18 @@ macro_rules! kernel {
                             }
                         }
                     }
-                    let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
-                    for (n, row) in acc.iter().enumerate() {
-                        for (c, a) in row.iter().enumerate() {
-                            unsafe { a.store(mx.add(c * span + n * S::LANES)) };
-                        }
+                    unsafe { store_products(&acc, m, xi, span) };
+                }
+            }
+
+            /// One position's products, `acc[vector][channel]`, into `M[ξ][c][tile]`.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn store_products<const NV: usize>(acc: &[[S; CP]; NV], m: &mut [f32], xi: usize, span: usize) {
+                let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
+                for (n, row) in acc.iter().enumerate() {
+                    for (c, a) in row.iter().enumerate() {
+                        unsafe { a.store(mx.add(c * span + n * S::LANES)) };
                     }
                 }
             }
@@ -424,12 +435,7 @@ macro_rules! kernel {
                             }
                         }
                     }
-                    let mx = m.as_mut_ptr().wrapping_add(xi * m_stride(CP, span));
-                    for (n, row) in acc.iter().enumerate() {
-                        for (c, a) in row.iter().enumerate() {
-                            unsafe { a.store(mx.add(c * span + n * S::LANES)) };
-                        }
-                    }
+                    unsafe { store_products(&acc, m, xi, span) };
                 }
             }
 
@@ -528,33 +534,15 @@ const PREFETCH_AHEAD: usize = 2;
 /// prefetchers do not see them coming, and the transform waited on memory for half its time.
 #[inline(always)]
 fn prefetch_rows(k: &Winograd, x: &[f32], unit: Unit, ci: usize, span: usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if ci >= k.c_in {
-            return;
-        }
-        let [d, h, w] = unit.input;
-        let first = (2 * unit.first_tile).saturating_sub(1);
-        let last = (2 * (unit.first_tile + span) + 2).min(w);
-        let xc = x.as_ptr().wrapping_add(ci * d * h * w);
-        for a in 0..k.tile_planes() {
-            let z = if k.three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
-            if z < 0 || z >= d as isize {
-                continue;
-            }
-            for b in 0..4 {
-                let r = (2 * unit.ty + b) as isize - 1;
-                if r < 0 || r >= h as isize {
-                    continue;
-                }
-                let row = xc.wrapping_add((z as usize * h + r as usize) * w);
-                for col in (first..last).step_by(16) {
-                    // SAFETY: a hint; the address lies inside `x`
-                    unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(row.wrapping_add(col).cast()) };
-                }
-                unsafe { std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(row.wrapping_add(last - 1).cast()) };
-            }
-        }
+    if ci >= k.c_in {
+        return;
+    }
+    let [d, h, w] = unit.input;
+    let first = (2 * unit.first_tile).saturating_sub(1);
+    let last = (2 * (unit.first_tile + span) + 2).min(w);
+    let xc = x.as_ptr().wrapping_add(ci * d * h * w);
+    for (_, _, offset) in k.tile_rows(unit) {
+        prefetch_columns(xc.wrapping_add(offset), first, last);
     }
 }
 
