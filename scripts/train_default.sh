@@ -17,7 +17,7 @@ data=data/synth256
 splits=(val:48 test:100 "train:$train_count")
 complete=1
 for split in "${splits[@]}"; do
-  have=$(find "$data/${split%%:*}/disp_up" -name '*.npy' 2>/dev/null | wc -l)
+  have=$( (find "$data/${split%%:*}/disp_up" -name '*.npy' 2>/dev/null || true) | wc -l)
   [ "$have" -ge "${split##*:}" ] || complete=0
 done
 if [ "$complete" = 0 ]; then  # the release build takes minutes: only when something is missing

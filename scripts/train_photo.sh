@@ -25,12 +25,13 @@ budget=${1:-7000}   # seconds of training in this invocation
 threads=${TRAIN_THREADS:-$(nproc)}
 train_count=${PHOTO_TRAIN:-4000}
 data=data/photo256
-have=$(find "$data/train/valid_up" -name '*.png' 2>/dev/null | wc -l)
+# (find fails on a folder not rendered yet; pipefail would end the script there)
+have=$( (find "$data/train/valid_up" -name '*.png' 2>/dev/null || true) | wc -l)
 if [ "$have" -lt "$train_count" ] || [ ! -d "$data/val" ]; then
   PHOTO_TRAIN=$train_count bash scripts/render_photo.sh
 fi
 mix_count=${MIX_TRAIN:-1000}
-have=$(find data/synth256/train/image_up -name '*.png' 2>/dev/null | wc -l)
+have=$( (find data/synth256/train/image_up -name '*.png' 2>/dev/null || true) | wc -l)
 if [ "$have" -lt "$mix_count" ]; then
   target/release/sd360 synth --out data/synth256 --split train --count "$mix_count" --height 256 --seed 2026
 fi

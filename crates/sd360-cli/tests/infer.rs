@@ -290,13 +290,41 @@ fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
     let (ratio, best_constant) = (numbers[numbers.len() - 3], numbers[numbers.len() - 1]);
     assert!(ratio < best_constant, "{stdout}");
 
-    let d = maps::read_map(&disp, MapKind::Disparity).unwrap();
     let c = maps::read_map(&conf, MapKind::Confidence).unwrap();
+    assert!(c.data.iter().all(|v| (0.0..=1.0).contains(v)));
+    let (mae, sure_mae, kept) = sgm_errors(&disp, &c.data);
+    // Measured 2026-12-21: 0.40° over all pixels (0.51° before the propagation), 0.16° over the
+    // 47 % of confidence >= 0.5.
+    assert!(mae < 0.6, "disparity MAE {mae}°");
+    assert!(sure_mae < 0.5 * mae && kept > 0.3, "confident: {sure_mae}° on {kept} of the pixels");
+
+    // Without the propagation the map is the checked and filled matches: worse (0.51°).
+    let raw = dir.path().join("raw.npy");
+    let o = sd360(&[
+        p("infer"),
+        &repo("examples/top.png"),
+        &repo("examples/bottom.png"),
+        p("--method"),
+        p("sgm"),
+        p("--sgm-propagation"),
+        p("0"),
+        p("--disparity"),
+        &raw,
+    ]);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success() && stderr.contains("no propagation"), "{stderr}");
+    let (raw_mae, _, _) = sgm_errors(&raw, &c.data);
+    assert!(mae < 0.9 * raw_mae, "propagated {mae}° against {raw_mae}° without");
+}
+
+/// Disparity MAE of a map against the example pair's ground truth: over all pixels, over those of
+/// confidence >= 0.5, and the fraction of those.
+fn sgm_errors(disp: &Path, confidence: &[f32]) -> (f64, f64, f64) {
+    let d = maps::read_map(disp, MapKind::Disparity).unwrap();
     let file = std::fs::File::open(repo("examples/disparity_gt.npy")).unwrap();
     let gt: ndarray::ArrayD<f32> = ndarray_npy::ReadNpyExt::read_npy(file).unwrap();
-    assert!(c.data.iter().all(|v| (0.0..=1.0).contains(v)));
     let (mut all, mut n, mut sure, mut m) = (0.0f64, 0usize, 0.0f64, 0usize);
-    for ((&p, &g), &k) in d.data.iter().zip(gt.iter()).zip(&c.data) {
+    for ((&p, &g), &k) in d.data.iter().zip(gt.iter()).zip(confidence) {
         if g > 0.0 {
             let e = (p - g).abs() as f64;
             (all, n) = (all + e, n + 1);
@@ -305,10 +333,7 @@ fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
             }
         }
     }
-    let (mae, sure_mae, kept) = (all / n as f64, sure / m as f64, m as f64 / n as f64);
-    // Measured 2026-12-16: 0.51° over all pixels, 0.17° over the 47 % of confidence >= 0.5.
-    assert!(mae < 0.8, "disparity MAE {mae}°");
-    assert!(sure_mae < 0.5 * mae && kept > 0.3, "confident: {sure_mae}° on {kept} of the pixels");
+    (all / n as f64, sure / m as f64, m as f64 / n as f64)
 }
 
 #[test]
@@ -325,6 +350,7 @@ fn confidence_needs_the_matcher_and_model_flags_the_network() {
         (args(&[p("--method"), p("sgm"), p("--model"), p("m.onnx"), p("-o"), &conf]), "semi-global matching has no weights"),
         (args(&[p("--sgm-p1"), p("5"), p("-o"), &conf]), "--sgm-* settings are for --method sgm"),
         (args(&[p("--method"), p("sgm"), p("--sgm-p1"), p("200"), p("-o"), &conf]), "P1 < P2"),
+        (args(&[p("--method"), p("sgm"), p("--sgm-propagation=-1"), p("-o"), &conf]), "propagation's reach must be in (0, 360]"),
     ] {
         let refs: Vec<&Path> = extra.iter().map(|x| x.as_path()).collect();
         let o = Command::new(env!("CARGO_BIN_EXE_sd360")).current_dir(repo("")).args(&refs).output().unwrap();

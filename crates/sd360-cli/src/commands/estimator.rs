@@ -52,6 +52,7 @@ fn sgm_flags_given(a: &SgmArgs) -> bool {
         || a.sgm_p1.is_some()
         || a.sgm_p2.is_some()
         || a.sgm_paths.is_some()
+        || a.sgm_propagation.is_some()
 }
 
 /// The library's defaults with the flags given on top (checked when the estimator is built).
@@ -71,6 +72,9 @@ pub fn sgm_params(a: &SgmArgs) -> SgmParams {
     }
     if let Some(v) = &a.sgm_paths {
         p.paths = if v == "4" { Paths::Four } else { Paths::Eight };
+    }
+    if let Some(v) = a.sgm_propagation {
+        p.propagation_deg = (v != 0.0).then_some(v);
     }
     p
 }

@@ -6,7 +6,8 @@
 //! Steps: census codes of both images ([`census`]), their Hamming distance per level, summed
 //! along 8 wrapping paths ([`aggregate`]), the best level and the bottom view's best level ([`select`]), a
 //! sub-level refinement on the images ([`subpixel`]), a consistency check, speckle removal, filling from the background
-//! and a median ([`filter`]), and a confidence from the cost margin and the check.
+//! and a median ([`filter`]), a confidence from the cost margin and the check, and the
+//! confident matches spread over the map along the image's surfaces ([`propagate`]).
 //! Only the u16 sums `S` are held (`H·W·levels·2` bytes: 200 MB at 512x1024 and 68°), never a
 //! float volume. Inputs taller than [`SgmParams::max_rows`] are matched at that height and the
 //! result resized back (disparity in degrees does not depend on resolution).
@@ -15,6 +16,7 @@ pub mod aggregate;
 pub mod census;
 pub mod filter;
 pub mod isa;
+pub mod propagate;
 pub mod select;
 pub mod subpixel;
 
@@ -59,6 +61,14 @@ pub struct SgmParams {
     /// At 0.5, our photographic validation split's depth RMSE fell from 27 m to 1.7 m, the
     /// disparity MAE rose by 0.04 %.
     pub min_disparity_levels: f32,
+    /// Reach, in degrees, of the edge-aware propagation of confident matches into the whole map
+    /// ([`propagate`]); `None` keeps the filled matches as they are. At 14° (20 pixels at 256
+    /// rows; 7-28° gave about the same) our photographic validation split's disparity MAE fell
+    /// 15 % (0.964° to 0.821° over its 100 pairs), its confident pixels' 15 %.
+    pub propagation_deg: Option<f64>,
+    /// Colour difference (sum over RGB, 0-255) that weighs as much as the reach (25-60 gave
+    /// about the same).
+    pub propagation_color: f32,
 }
 
 impl Default for SgmParams {
@@ -75,6 +85,8 @@ impl Default for SgmParams {
             speckle_levels: 1.0,
             confidence_margin: 0.7,
             min_disparity_levels: 0.5,
+            propagation_deg: Some(14.0),
+            propagation_color: 40.0,
         }
     }
 }
@@ -103,6 +115,14 @@ impl SgmParams {
         if !(self.min_disparity_levels.is_finite() && self.min_disparity_levels >= 0.0) {
             return bad("the smallest resolved disparity must be a non-negative number of levels");
         }
+        if let Some(deg) = self.propagation_deg {
+            if !(deg.is_finite() && deg > 0.0 && deg <= 360.0) {
+                return bad("the propagation's reach must be in (0, 360] degrees");
+            }
+        }
+        if !(self.propagation_color.is_finite() && self.propagation_color > 0.0) {
+            return bad("the propagation's colour scale must be positive");
+        }
         if !(self.confidence_margin.is_finite() && self.confidence_margin > 0.0) {
             return bad("the confidence margin must be positive");
         }
@@ -117,7 +137,7 @@ impl SgmParams {
 
     pub fn summary(&self, isa: Isa) -> String {
         format!(
-            "semi-global matching (census {}x{}, {} paths, P1 {} P2 {}, up to {}°, at most {} rows, {})",
+            "semi-global matching (census {}x{}, {} paths, P1 {} P2 {}, up to {}°, at most {} rows, {}, {})",
             census::WINDOW_W,
             census::WINDOW_H,
             match self.paths {
@@ -128,6 +148,10 @@ impl SgmParams {
             self.p2,
             self.max_disparity_deg,
             self.max_rows,
+            match self.propagation_deg {
+                Some(deg) => format!("propagation {deg}°"),
+                None => "no propagation".to_string(),
+            },
             isa.name()
         )
     }
@@ -216,8 +240,8 @@ pub fn match_levels(
     }
     let mut disp = sel.top;
     filter::fill_directional(&mut disp, &status, h, w, h / 2);
-    let disp = filter::median3(&disp, h, w);
-    let conf = (0..h * w)
+    let mut disp = filter::median3(&disp, h, w);
+    let conf: Vec<f32> = (0..h * w)
         .map(|i| {
             if valid[i] {
                 (sel.margin[i] / params.confidence_margin).clamp(0.0, 1.0)
@@ -226,5 +250,13 @@ pub fn match_levels(
             }
         })
         .collect();
+    if let Some(deg) = params.propagation_deg {
+        let spread = propagate::Propagation {
+            sigma_space: (deg * h as f64 / 180.0) as f32,
+            sigma_color: params.propagation_color,
+            iterations: propagate::ITERATIONS,
+        };
+        disp = propagate::propagate(&disp, &conf, top, &spread);
+    }
     (disp, conf)
 }
