@@ -81,6 +81,10 @@ TRAIN_HELP = {
     "val_every": "photometric ratio of the held-back pairs every K steps",
     "checkpoint_every": "write adapt.pt every K steps",
     "limit": "use only the first N pairs",
+    "matcher_dir": "folder of the matcher's <name>.disparity.npy and <name>.confidence.npy for the pairs "
+                   "(sd360 infer --method sgm --outputs disparity,confidence --format npy): a second target",
+    "matcher_weight": "weight of the pull toward the matcher's confident disparities",
+    "matcher_min_confidence": "matcher pixels of at least this confidence are targets",
 }
 
 

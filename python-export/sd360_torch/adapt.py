@@ -7,6 +7,13 @@ toward the starting model's prediction (frozen), at full weight where the photom
 masked out (textureless, occluded, outside) and at a small weight where it applies, so the
 adaptation moves the disparity where the images disagree with what the model learned.
 
+A second target can come from the training-free matcher (`sd360 infer --method sgm --outputs
+disparity,confidence --format npy`, a folder of `<name>.disparity.npy` / `<name>.confidence.npy`):
+its confident matches have no training domain, so where the photographs are unlike our renders
+they are right where the starting model is not. Pixels of at least `matcher_min_confidence` pull
+the prediction toward the matcher's disparity (smooth L1, weighted by the confidence); there the
+distillation anchor drops to `anchor_inside`, as the matcher speaks for the images.
+
 BatchNorm stays in eval mode (its statistics frozen): a user's few pairs in small batches would
 give poor batch statistics, and an imported ONNX model's folded BatchNorms are exact only then.
 
@@ -61,6 +68,9 @@ class AdaptConfig:
     wrap_pad: int = 16
     seed: int = 0
     limit: int | None = None
+    matcher_dir: str | None = None
+    matcher_weight: float = 1.0
+    matcher_min_confidence: float = 0.5
     device: str = "auto"
     progress: bool = True
 
@@ -117,6 +127,27 @@ def load_pair(top: Path, bottom: Path, height: int) -> tuple[np.ndarray, np.ndar
     return out[0], out[1]
 
 
+def load_matcher(folder: Path, name: str, height: int) -> np.ndarray:
+    """The matcher's disparity (degrees) and confidence for one pair, `2 x height x 2·height`
+    float32, resized bilinearly (degrees do not depend on the resolution)."""
+    maps = []
+    for kind in ("disparity", "confidence"):
+        p = folder / f"{name}.{kind}.npy"
+        if not p.is_file():
+            raise ValueError(f"{p}: missing (run sd360 infer --method sgm --outputs disparity,confidence "
+                             f"--format npy on the same pairs)")
+        a = np.load(p)
+        if a.ndim != 2 or a.shape[1] != 2 * a.shape[0] or not np.isfinite(a).all():
+            raise ValueError(f"{p}: not a finite 2:1 map ({a.shape})")
+        if kind == "confidence" and (a.min() < 0 or a.max() > 1):
+            raise ValueError(f"{p}: confidence outside [0, 1]")
+        maps.append(torch.from_numpy(a.astype(np.float32)))
+    m = torch.stack(maps)[None]
+    if m.shape[-2] != height:
+        m = F.interpolate(m, size=(height, 2 * height), mode="bilinear", align_corners=False)
+    return m[0].numpy()
+
+
 def to_unit(x: np.ndarray, device) -> torch.Tensor:
     return torch.from_numpy(x).to(device).float().div_(255.0)
 
@@ -145,6 +176,14 @@ class Adapter:
         pairs = list_pairs(cfg.top_dir, cfg.bottom_dir)[: cfg.limit]
         self.names = [t.stem for t, _ in pairs]
         self.pairs = [load_pair(t, b, self.height) for t, b in pairs]
+        self.matcher = None
+        if cfg.matcher_dir is not None:
+            folder = Path(cfg.matcher_dir)
+            if not folder.is_dir():
+                raise ValueError(f"--matcher-dir {folder}: not a folder")
+            if not 0 <= cfg.matcher_min_confidence <= 1:
+                raise ValueError(f"--matcher-min-confidence {cfg.matcher_min_confidence}: must be in [0, 1]")
+            self.matcher = [load_matcher(folder, n, self.height) for n in self.names]
         self.train_idx, self.val_idx = split_pairs(len(self.pairs))
         if not self.train_idx:
             raise ValueError("adaptation needs at least two pairs (one is held back to measure it)")
@@ -166,21 +205,25 @@ class Adapter:
 
     # -- one step -------------------------------------------------------------------------------
 
-    def batch(self) -> tuple[torch.Tensor, torch.Tensor]:
+    def batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """Random pairs, each yawed by a random number of columns (exact for a vertical baseline)
         and cropped to `crop_width` columns at full height, plus `crop_margin` columns of context
-        on each side (the model sees them; the loss does not, as a crop's edge has no neighbours)."""
+        on each side (the model sees them; the loss does not, as a crop's edge has no neighbours);
+        with the matcher's maps (disparity, confidence) yawed and cropped alike."""
         w = 2 * self.height
         cw = self.cfg.crop_width + 2 * self.cfg.crop_margin
         cw = cw if 0 < self.cfg.crop_width and cw < w else w
-        tops, bottoms = [], []
+        tops, bottoms, matches = [], [], []
         for i in self.rng.choice(self.train_idx, size=self.cfg.batch_size):
             t, b = (to_unit(x, self.device) for x in self.pairs[i])
             shift = int(self.rng.integers(w))
             t, b = (x.roll(shift, dims=-1)[..., :cw] for x in (t, b))
             tops.append(t)
             bottoms.append(b)
-        return torch.stack(tops), torch.stack(bottoms)
+            if self.matcher is not None:
+                m = torch.from_numpy(self.matcher[i]).to(self.device)
+                matches.append(m.roll(shift, dims=-1)[..., :cw])
+        return torch.stack(tops), torch.stack(bottoms), (torch.stack(matches) if matches else None)
 
     def predict(self, model, top: torch.Tensor, bottom: torch.Tensor, pad: int = 0) -> torch.Tensor:
         h, w = top.shape[-2:]
@@ -189,17 +232,25 @@ class Adapter:
         return crop_wrap(model(t, b, polar), pad)
 
     def train_step(self) -> dict:
-        top, bottom = self.batch()
+        top, bottom, matched = self.batch()
         pred = self.predict(self.model, top, bottom)
         with torch.no_grad():
             teach = self.predict(self.teacher, top, bottom)
         if top.shape[-1] < 2 * self.height:
             m = self.cfg.crop_margin
             top, bottom, pred, teach = (crop_wrap(x, m) for x in (top, bottom, pred, teach))
+            matched = None if matched is None else crop_wrap(matched, m)
         loss, parts = selfsup.selfsup_loss(top, bottom, pred, self.cfg.smooth_weight, tuple(self.cfg.scales))
         weight = torch.where(parts.pop("mask"), self.cfg.anchor_inside, 1.0)
+        total = loss
+        if matched is not None:
+            target, confidence = (matched[:, k].reshape(pred.shape) for k in (0, 1))
+            term, sure = matcher_loss(pred, target, confidence, self.cfg.matcher_min_confidence)
+            weight = torch.where(sure, self.cfg.anchor_inside, weight)
+            total = total + self.cfg.matcher_weight * term
+            parts = {**parts, "matcher": float(term.detach()), "matched": float(sure.float().mean())}
         anchor = (F.smooth_l1_loss(pred, teach, reduction="none", beta=1.0) * weight).mean()
-        total = loss + self.cfg.anchor_weight * anchor
+        total = total + self.cfg.anchor_weight * anchor
         self.opt.zero_grad(set_to_none=True)
         total.backward()
         self.opt.step()
@@ -291,6 +342,18 @@ class Adapter:
                 "photometric_ratio_before": _mean(before), "photometric_ratio_after": _mean(after),
                 "per_pair": {self.names[i]: [round(a, 4), round(b, 4)] for i, a, b in zip(self.val_idx, before, after)},
                 "weights": str(self.out / "weights.pt")}
+
+
+def matcher_loss(pred: torch.Tensor, target: torch.Tensor, confidence: torch.Tensor,
+                 min_confidence: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Confidence-weighted smooth L1 toward the matcher's disparity over its pixels of at least
+    `min_confidence` (mean over all pixels, so that a batch with few confident ones pulls less),
+    and that mask."""
+    sure = confidence >= min_confidence
+    if min_confidence == 0:
+        sure = sure & (confidence > 0)
+    w = torch.where(sure, confidence, torch.zeros_like(confidence))
+    return (F.smooth_l1_loss(pred, target, reduction="none", beta=1.0) * w).mean(), sure
 
 
 def _mean(xs: list[float]) -> float | None:

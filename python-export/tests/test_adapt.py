@@ -94,3 +94,86 @@ def test_pairs_are_matched_by_name_and_checked(tmp_path):
     Image.new("RGB", (100, 100)).save(up / "00.png")
     with pytest.raises(ValueError, match="not equirectangular"):
         Adapter(config(tmp_path, up, down))
+
+
+def write_matcher(folder: Path, names: list[str], disparity: np.ndarray, confidence: np.ndarray) -> Path:
+    folder.mkdir()
+    for n in names:
+        np.save(folder / f"{n}.disparity.npy", disparity.astype(np.float32))
+        np.save(folder / f"{n}.confidence.npy", confidence.astype(np.float32))
+    return folder
+
+
+def test_matcher_loss_is_lowest_at_its_target_and_ignores_unsure_pixels():
+    g = torch.Generator().manual_seed(0)
+    target = 10 * torch.rand(2, H, W, generator=g)
+    confidence = torch.rand(2, H, W, generator=g)
+    losses = [float(adapt.matcher_loss(target + o, target, confidence, 0.5)[0]) for o in (-2, -0.5, 0, 0.5, 2)]
+    assert losses[2] == 0 and losses[1] > 0 and losses[0] > losses[1] and losses[4] > losses[3] > 0
+    # Pixels under the threshold are not targets: changing their target changes nothing.
+    pred = target + 0.3
+    base, sure = adapt.matcher_loss(pred, target, confidence, 0.5)
+    assert torch.equal(sure, confidence >= 0.5)
+    other = torch.where(sure, target, target + 40)
+    assert float(adapt.matcher_loss(pred, other, confidence, 0.5)[0]) == float(base)
+    # Confident ones weigh by their confidence.
+    half = float(adapt.matcher_loss(pred, target, confidence * 0 + 0.6, 0.5)[0])
+    full = float(adapt.matcher_loss(pred, target, confidence * 0 + 1.0, 0.5)[0])
+    assert full == pytest.approx(half / 0.6, rel=1e-5)
+
+
+def test_matcher_maps_are_yawed_and_cropped_with_their_images(tmp_path):
+    up, down = write_pairs(tmp_path, 3)
+    # Top images whose red channel is the column (mod 256), and a matcher map that says the same.
+    cols = np.arange(W) % 256
+    for p in sorted(up.iterdir()):
+        img = np.array(Image.open(p))
+        img[..., 0] = cols[None, :]
+        Image.fromarray(img).save(p)
+    disp = np.broadcast_to(cols[None, :].astype(np.float32), (H, W))
+    matcher = write_matcher(tmp_path / "m", ["00", "01", "02"], disp, np.ones((H, W)))
+    a = Adapter(config(tmp_path, up, down, crop_width=64, crop_margin=8, matcher_dir=str(matcher)))
+    for _ in range(3):
+        top, _, m = a.batch()
+        assert m.shape == (2, 2, H, 80)
+        torch.testing.assert_close(top[:, 0] * 255, m[:, 0], atol=1e-3, rtol=0)
+
+
+def test_the_matcher_alone_moves_featureless_pairs_to_its_disparity(tmp_path):
+    torch.manual_seed(0)
+    up, down = tmp_path / "up", tmp_path / "down"
+    up.mkdir()
+    down.mkdir()
+    names = [f"{i:02d}" for i in range(4)]
+    for n in names:
+        for d in (up, down):
+            Image.new("RGB", (W, H), (120, 110, 100)).save(d / f"{n}.png")
+    # Plain images: the photometric term has nothing to say; the matcher says 9° on the confident
+    # half of the pixels and 40° (a guess it does not trust) on the rest.
+    rng = np.random.default_rng(1)
+    confidence = (rng.random((H, W)) < 0.5).astype(np.float32)
+    disp = np.where(confidence > 0, 9.0, 40.0)
+    matcher = write_matcher(tmp_path / "m", names, disp, confidence)
+    a = Adapter(config(tmp_path, up, down, steps=40, lr=3e-3, matcher_dir=str(matcher), matcher_weight=1.0))
+
+    def error() -> float:
+        t, b = (adapt.to_unit(x, a.device)[None] for x in a.pairs[0])
+        with torch.no_grad():
+            return float((a.predict(a.model, t, b, pad=a.cfg.wrap_pad)[:, 6:-6] - 9.0).abs().mean())
+
+    before = error()
+    a.run()
+    after = error()
+    assert after < 0.3 * before and after < 1.5, (before, after)
+    assert "matcher" in a.history[-1] and 0.4 < a.history[-1]["matched"] < 0.6
+
+
+def test_missing_matcher_maps_are_named(tmp_path):
+    up, down = write_pairs(tmp_path, 2)
+    matcher = write_matcher(tmp_path / "m", ["00"], np.zeros((H, W)), np.ones((H, W)))
+    with pytest.raises(ValueError, match=r"01\.disparity\.npy: missing"):
+        Adapter(config(tmp_path, up, down, matcher_dir=str(matcher)))
+    np.save(matcher / "01.disparity.npy", np.zeros((H, H), np.float32))
+    np.save(matcher / "01.confidence.npy", np.ones((H, W), np.float32))
+    with pytest.raises(ValueError, match="not a finite 2:1 map"):
+        Adapter(config(tmp_path, up, down, matcher_dir=str(matcher)))

@@ -346,6 +346,10 @@ pub struct AdaptArgs {
     /// CPU threads for PyTorch (default: all).
     #[arg(long, value_parser = threads)]
     pub threads: Option<usize>,
+    /// Also pull the model toward the confident matches of the training-free matcher
+    /// (`infer --method sgm --rig auto` on the pairs first, kept in the run folder).
+    #[arg(long)]
+    pub matcher: bool,
 }
 
 #[derive(Debug, Args)]

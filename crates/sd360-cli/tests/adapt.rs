@@ -40,6 +40,24 @@ fn pairs(dir: &Path, n: usize) -> (PathBuf, PathBuf) {
     (up, down)
 }
 
+/// `sd360 adapt` of the tiny model on 3 pairs in `dir` (2 threads) with `extra` flags; it must
+/// succeed. Its stdout and stderr.
+fn adapt_tiny(dir: &Path, out: &Path, extra: &[&str]) -> (String, String) {
+    let (up, down) = pairs(dir, 3);
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .arg("adapt")
+        .args([Path::new("--top-dir"), &up, Path::new("--bottom-dir"), &down, Path::new("-o"), out])
+        .arg("--model")
+        .arg(repo("tests/fixtures/tiny.onnx"))
+        .args(["--threads", "2"])
+        .args(extra)
+        .output()
+        .unwrap();
+    let (so, se) = (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned());
+    assert!(o.status.success(), "{so}\n{se}");
+    (so, se)
+}
+
 #[test]
 fn adapt_runs_the_python_trainer_and_writes_a_model() {
     if !repo(".venv/bin/python").is_file() {
@@ -47,23 +65,34 @@ fn adapt_runs_the_python_trainer_and_writes_a_model() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
-    let (up, down) = pairs(dir.path(), 3);
     let out = dir.path().join("my-rig.onnx");
-    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
-        .arg("adapt")
-        .args([Path::new("--top-dir"), &up, Path::new("--bottom-dir"), &down, Path::new("-o"), &out])
-        .arg("--model")
-        .arg(repo("tests/fixtures/tiny.onnx"))
-        .args(["--steps", "3", "--threads", "2", "--baseline", "0.3"])
-        .output()
-        .unwrap();
-    let (so, se) = (String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    assert!(o.status.success(), "{so}\n{se}");
+    let (so, _) = adapt_tiny(dir.path(), &out, &["--steps", "3", "--baseline", "0.3"]);
     assert!(so.contains("adapted in 3 steps") && so.contains("on 1 held-back pairs"), "{so}");
     let model = sd360_core::model::Model::from_path(&out).unwrap();
     assert!((model.info.baseline_m - 0.3).abs() < 1e-9, "{}", model.info.baseline_m);
     assert!(dir.path().join("my-rig.adapt/adapt.pt").is_file());
     assert!(!dir.path().join("my-rig.adapt/adapted.onnx").exists(), "the export was moved into place");
+}
+
+#[test]
+fn adapt_with_the_matcher_matches_the_pairs_first_and_trains_on_its_maps() {
+    if !repo(".venv/bin/python").is_file() {
+        eprintln!("skipped: no .venv (bash scripts/setup.sh makes it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rig.onnx");
+    let (so, se) = adapt_tiny(dir.path(), &out, &["--steps", "2", "--matcher"]);
+    assert!(so.contains("adapted in 2 steps"), "{so}");
+    let run = dir.path().join("rig.adapt");
+    for i in 0..3 {
+        for kind in ["disparity", "confidence"] {
+            assert!(run.join(format!("matcher/{i}.{kind}.npy")).is_file(), "{i} {kind}\n{se}");
+        }
+    }
+    // The Python run read them: its steps log the matcher's term.
+    let log = std::fs::read_to_string(run.join("log.jsonl")).unwrap();
+    assert!(log.lines().filter(|l| l.contains("\"matched\"")).count() == 2, "{log}");
 }
 
 #[test]

@@ -265,18 +265,7 @@ fn default_model_on_the_example_pair() {
 fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
     let dir = tempfile::tempdir().unwrap();
     let (disp, conf) = (dir.path().join("d.npy"), dir.path().join("c.exr"));
-    let o = sd360(&[
-        p("infer"),
-        &repo("examples/top.png"),
-        &repo("examples/bottom.png"),
-        p("--method"),
-        p("sgm"),
-        p("--disparity"),
-        &disp,
-        p("--confidence"),
-        &conf,
-        p("--photometric"),
-    ]);
+    let o = sgm_on_the_example(&[p("--disparity"), &disp, p("--confidence"), &conf, p("--photometric")]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{stderr}");
     assert!(stderr.contains("semi-global matching"), "{stderr}");
@@ -300,21 +289,18 @@ fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
 
     // Without the propagation the map is the checked and filled matches: worse (0.51°).
     let raw = dir.path().join("raw.npy");
-    let o = sd360(&[
-        p("infer"),
-        &repo("examples/top.png"),
-        &repo("examples/bottom.png"),
-        p("--method"),
-        p("sgm"),
-        p("--sgm-propagation"),
-        p("0"),
-        p("--disparity"),
-        &raw,
-    ]);
+    let o = sgm_on_the_example(&[p("--sgm-propagation"), p("0"), p("--disparity"), &raw]);
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success() && stderr.contains("no propagation"), "{stderr}");
     let (raw_mae, _, _) = sgm_errors(&raw, &c.data);
     assert!(mae < 0.9 * raw_mae, "propagated {mae}° against {raw_mae}° without");
+}
+
+fn sgm_on_the_example(extra: &[&Path]) -> std::process::Output {
+    let (top, bottom) = (repo("examples/top.png"), repo("examples/bottom.png"));
+    let mut args: Vec<&Path> = vec![p("infer"), top.as_path(), bottom.as_path(), p("--method"), p("sgm")];
+    args.extend_from_slice(extra);
+    sd360(&args)
 }
 
 /// Disparity MAE of a map against the example pair's ground truth: over all pixels, over those of

@@ -43,6 +43,7 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
             p
         }
     };
+    let matcher_dir = if a.matcher { Some(matcher_maps(a, &run_dir)?) } else { None };
     let exported = run_dir.join("adapted.onnx");
     let mut cmd = python.command();
     cmd.args(["-m", "sd360_torch"]);
@@ -65,6 +66,9 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
         .arg(&exported);
     if let Some(b) = a.baseline {
         cmd.args(["--baseline", &b.to_string()]);
+    }
+    if let Some(d) = &matcher_dir {
+        cmd.arg("--matcher-dir").arg(d);
     }
     // Ctrl-C reaches the Python run too, which checkpoints and stops; wait for it.
     let _ = ctrlc::set_handler(|| {});
@@ -98,6 +102,30 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
         a.output.display()
     );
     Ok(())
+}
+
+/// The matcher's disparity and confidence for every pair, in `RUN/matcher` (this binary's own
+/// directory mode, so a resumed run keeps the maps already there).
+fn matcher_maps(a: &AdaptArgs, run_dir: &Path) -> Result<PathBuf> {
+    let dir = run_dir.join("matcher");
+    let exe = std::env::current_exe().context("cannot find this program to run the matcher")?;
+    let mut cmd = Command::new(exe);
+    cmd.args(["infer", "--method", "sgm", "--rig", "auto", "--outputs", "disparity,confidence"])
+        .args(["--format", "npy", "--skip-existing", "--top-dir"])
+        .arg(&a.top_dir)
+        .arg("--bottom-dir")
+        .arg(&a.bottom_dir)
+        .arg("--out-dir")
+        .arg(&dir);
+    if let Some(t) = a.threads {
+        cmd.args(["--threads", &t.to_string()]);
+    }
+    eprintln!("sd360 adapt: the matcher's maps of the pairs, in {}", dir.display());
+    let status = cmd.status().context("cannot run the matcher")?;
+    if !status.success() {
+        bail!("the matcher failed on the pairs ({status}; its messages are above)");
+    }
+    Ok(dir)
 }
 
 /// A Python interpreter and the PYTHONPATH that makes `sd360_torch` importable from a checkout.

@@ -84,35 +84,33 @@ fn rows_pass(num: &mut [f32], den: &mut [f32], dist: &[f32], a: f32, w: usize) {
         .zip(dist.par_chunks(w))
         .for_each(|((nr, dr), dist)| {
             let weight: Vec<f32> = dist.iter().map(|&d| a.powf(d)).collect();
-            // Forward: y_c = x_c + w_c (y_{c−1} − x_c), w_c from the step c−1 → c.
-            let (mut yn, mut yd) = (nr[w - 1], dr[w - 1]);
-            for lap in 0..2 {
-                for c in 0..w {
-                    let k = weight[c];
-                    let (xn, xd) = (nr[c], dr[c]);
-                    yn = xn + k * (yn - xn);
-                    yd = xd + k * (yd - xd);
-                    if lap == 1 {
-                        nr[c] = yn;
-                        dr[c] = yd;
-                    }
-                }
-            }
-            // Backward: the step c → c+1 carries the weight of c+1.
-            let (mut yn, mut yd) = (nr[0], dr[0]);
-            for lap in 0..2 {
-                for c in (0..w).rev() {
-                    let k = weight[(c + 1) % w];
-                    let (xn, xd) = (nr[c], dr[c]);
-                    yn = xn + k * (yn - xn);
-                    yd = xd + k * (yd - xd);
-                    if lap == 1 {
-                        nr[c] = yn;
-                        dr[c] = yd;
-                    }
-                }
-            }
+            // Forward: the step c−1 → c carries the weight of c; backward, c+1 → c that of c+1.
+            wrapping_lap(nr, dr, 0..w, |c| weight[c]);
+            wrapping_lap(nr, dr, (0..w).rev(), |c| weight[(c + 1) % w]);
         });
+}
+
+/// `y_c = x_c + k(c)·(y_prev − x_c)` over the columns in `order`, twice round the row (the first
+/// lap only warms the state up), starting from the value before the first column.
+fn wrapping_lap(
+    nr: &mut [f32],
+    dr: &mut [f32],
+    order: impl Iterator<Item = usize> + Clone,
+    k: impl Fn(usize) -> f32,
+) {
+    let before = order.clone().last().expect("a row has columns");
+    let (mut yn, mut yd) = (nr[before], dr[before]);
+    for lap in 0..2 {
+        for c in order.clone() {
+            let (kc, xn, xd) = (k(c), nr[c], dr[c]);
+            yn = xn + kc * (yn - xn);
+            yd = xd + kc * (yd - xd);
+            if lap == 1 {
+                nr[c] = yn;
+                dr[c] = yd;
+            }
+        }
+    }
 }
 
 /// The recursive filter down each column and back up (no wrap: the poles end the columns).
