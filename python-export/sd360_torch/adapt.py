@@ -349,9 +349,8 @@ def matcher_loss(pred: torch.Tensor, target: torch.Tensor, confidence: torch.Ten
     """Confidence-weighted smooth L1 toward the matcher's disparity over its pixels of at least
     `min_confidence` (mean over all pixels, so that a batch with few confident ones pulls less),
     and that mask."""
-    sure = confidence >= min_confidence
-    if min_confidence == 0:
-        sure = sure & (confidence > 0)
+    # A pixel of confidence 0 is a guess of the matcher's fill, whatever the threshold.
+    sure = (confidence >= min_confidence) & (confidence > 0)
     w = torch.where(sure, confidence, torch.zeros_like(confidence))
     return (F.smooth_l1_loss(pred, target, reduction="none", beta=1.0) * w).mean(), sure
 
