@@ -58,6 +58,9 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--matcher-dir", help="the matcher's maps for the training pairs (adapt --matcher-dir)")
     ap.add_argument("--matcher-weight", type=float, default=1.0)
+    ap.add_argument("--labelled-data", help="labelled pairs (a synth dataset root) as a second anchor")
+    ap.add_argument("--labelled-weight", type=float, default=1.0)
+    ap.add_argument("--bf16", action="store_true")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     splits = {k: split_pairs(Path(v), a.eval_pairs) for k, v in (s.split("=", 1) for s in a.splits)}
@@ -66,7 +69,9 @@ def main() -> None:
                       out=a.out, steps=a.steps, lr=a.lr, batch_size=a.batch_size, crop_width=a.crop_width,
                       anchor_weight=a.anchor_weight, anchor_inside=a.anchor_inside, scales=tuple(a.scales),
                       baseline=a.baseline, val_every=a.eval_every, checkpoint_every=a.eval_every,
-                      matcher_dir=a.matcher_dir, matcher_weight=a.matcher_weight, progress=False)
+                      matcher_dir=a.matcher_dir, matcher_weight=a.matcher_weight,
+                      labelled_data=a.labelled_data, labelled_weight=a.labelled_weight, bf16=a.bf16,
+                      progress=False)
     ad = Adapter(cfg)
     ad.resume()
     curve = Path(a.out) / "curve.jsonl"

@@ -14,6 +14,11 @@ they are right where the starting model is not. Pixels of at least `matcher_min_
 the prediction toward the matcher's disparity (smooth L1, weighted by the confidence); there the
 distillation anchor drops to `anchor_inside`, as the matcher speaks for the images.
 
+The other anchor is labelled data (`labelled_data`: an `sd360 synth` dataset, its `train` split):
+each step also fits a batch of those pairs to their ground truth (smooth L1, as the trainer), so
+the model keeps what it knew on the renders however far the photographs pull it, instead of only
+being held near its starting predictions.
+
 BatchNorm stays in eval mode (its statistics frozen): a user's few pairs in small batches would
 give poor batch statistics, and an imported ONNX model's folded BatchNorms are exact only then.
 
@@ -39,7 +44,12 @@ import torch.nn.functional as F
 from PIL import Image
 
 from . import selfsup
+from .augment import Augment
 from .checkpoint import atomic_save, load_weights, weights_record
+from .config import MAX_DISP
+from .data import StereoPairs
+from .evaluate import autocast_context
+from .loss import disparity_loss
 from .preprocess import crop_wrap, normalize_colour, polar_map, wrap_pad
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
@@ -71,6 +81,11 @@ class AdaptConfig:
     matcher_dir: str | None = None
     matcher_weight: float = 1.0
     matcher_min_confidence: float = 0.5
+    labelled_data: str | None = None
+    labelled_split: str = "train"
+    labelled_weight: float = 1.0
+    labelled_limit: int | None = None
+    bf16: bool = False
     device: str = "auto"
     progress: bool = True
 
@@ -184,6 +199,18 @@ class Adapter:
             if not 0 <= cfg.matcher_min_confidence <= 1:
                 raise ValueError(f"--matcher-min-confidence {cfg.matcher_min_confidence}: must be in [0, 1]")
             self.matcher = [load_matcher(folder, n, self.height) for n in self.names]
+        self.labelled = None
+        if cfg.labelled_data is not None:
+            if not (Path(cfg.labelled_data) / cfg.labelled_split / "disp_up").is_dir():
+                raise ValueError(f"--labelled-data {cfg.labelled_data}: no {cfg.labelled_split}/disp_up "
+                                 "(a dataset written by sd360 synth)")
+            # Random crops only, no colour augmentation: these pairs stand for what the model knew.
+            # With the trainer's augmentation (which the default model was not trained with), 50
+            # steps of them alone raised our procedural test's error by 7 %; without, they lowered it.
+            self.labelled = StereoPairs(cfg.labelled_data, cfg.labelled_split, self.mode, self.height,
+                                        cfg.crop_width or None, Augment.none(), cfg.seed, cfg.labelled_limit)
+            if not len(self.labelled):
+                raise ValueError(f"--labelled-data {cfg.labelled_data}: no pairs in {cfg.labelled_split}")
         self.train_idx, self.val_idx = split_pairs(len(self.pairs))
         if not self.train_idx:
             raise ValueError("adaptation needs at least two pairs (one is held back to measure it)")
@@ -229,13 +256,26 @@ class Adapter:
         h, w = top.shape[-2:]
         polar = torch.from_numpy(polar_map(h, w + 2 * pad)).to(self.device).expand(top.shape[0], 1, -1, -1)
         t, b = (wrap_pad(normalize_colour(x, self.mode), pad) for x in (top, bottom))
-        return crop_wrap(model(t, b, polar), pad)
+        with autocast_context(self.device, self.cfg.bf16):
+            disp = model(t, b, polar)
+        return crop_wrap(disp.float(), pad)
+
+    def labelled_term(self) -> torch.Tensor:
+        """The supervised loss on a batch of the labelled pairs (fresh augmentation every step)."""
+        self.labelled.set_epoch(self.step)
+        samples = [self.labelled[int(i)] for i in self.rng.integers(len(self.labelled), size=self.cfg.batch_size)]
+        top, bottom, polar, gt, valid = (torch.stack([s[k] for s in samples]).to(self.device)
+                                         for k in ("top", "bottom", "polar", "disparity", "valid"))
+        with autocast_context(self.device, self.cfg.bf16):
+            pred = self.model(top, bottom, polar)
+        return disparity_loss([pred.float()], gt, MAX_DISP, weights=(1.0,), valid=valid)
 
     def train_step(self) -> dict:
         top, bottom, matched = self.batch()
         pred = self.predict(self.model, top, bottom)
         with torch.no_grad():
-            teach = self.predict(self.teacher, top, bottom)
+            # Without distillation the teacher's pass would be wasted.
+            teach = self.predict(self.teacher, top, bottom) if self.cfg.anchor_weight else pred.detach()
         if top.shape[-1] < 2 * self.height:
             m = self.cfg.crop_margin
             top, bottom, pred, teach = (crop_wrap(x, m) for x in (top, bottom, pred, teach))
@@ -251,6 +291,10 @@ class Adapter:
             parts = {**parts, "matcher": float(term.detach()), "matched": float(sure.float().mean())}
         anchor = (F.smooth_l1_loss(pred, teach, reduction="none", beta=1.0) * weight).mean()
         total = total + self.cfg.anchor_weight * anchor
+        if self.labelled is not None:
+            term = self.labelled_term()
+            total = total + self.cfg.labelled_weight * term
+            parts = {**parts, "labelled": float(term.detach())}
         self.opt.zero_grad(set_to_none=True)
         total.backward()
         self.opt.step()

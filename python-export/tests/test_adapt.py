@@ -177,3 +177,55 @@ def test_missing_matcher_maps_are_named(tmp_path):
     np.save(matcher / "01.confidence.npy", np.ones((H, W), np.float32))
     with pytest.raises(ValueError, match="not a finite 2:1 map"):
         Adapter(config(tmp_path, up, down, matcher_dir=str(matcher)))
+
+
+def write_labelled(root: Path, n: int) -> Path:
+    """An `sd360 synth`-style dataset (train split) of the textured constant-disparity pairs."""
+    base = root / "labelled" / "train"
+    base.mkdir(parents=True)
+    up, down = write_pairs(base, n, seed=7)
+    up.rename(base / "image_up")
+    down.rename(base / "image_down")
+    (base / "disp_up").mkdir()
+    for i in range(n):
+        np.save(base / "disp_up" / f"{i:02d}.npy", np.full((H, W), ROWS * 180.0 / H, np.float32))
+    return root / "labelled"
+
+
+def test_labelled_pairs_hold_the_model_where_the_matcher_pulls_it_away(tmp_path):
+    # Featureless pairs whose matcher (wrongly, confidently) says 40°: adapting on them alone
+    # drags the model away from the textured pairs' true 11.25°; the labelled anchor on those
+    # textured pairs keeps it there.
+    names = [f"{i:02d}" for i in range(4)]
+    up, down = tmp_path / "up", tmp_path / "down"
+    up.mkdir()
+    down.mkdir()
+    for n in names:
+        for d in (up, down):
+            Image.new("RGB", (W, H), (120, 110, 100)).save(d / f"{n}.png")
+    matcher = write_matcher(tmp_path / "m", names, np.full((H, W), 40.0), np.ones((H, W)))
+    labelled = write_labelled(tmp_path, 4)
+    (tmp_path / "t").mkdir()
+    textured = write_pairs(tmp_path / "t", 2, seed=7)
+
+    def run(out: str, **kw) -> float:
+        torch.manual_seed(0)
+        a = Adapter(config(tmp_path, up, down, out=str(tmp_path / out), steps=40, lr=3e-3,
+                           matcher_dir=str(matcher), **kw))
+        a.run()
+        probe = Adapter(config(tmp_path, *textured, out=str(tmp_path / f"{out}-probe")))
+        return disparity_error(probe, a.model)
+
+    probe = Adapter(config(tmp_path, *textured, out=str(tmp_path / "probe")))
+    before = disparity_error(probe, probe.model)
+    drifted = run("free")
+    held = run("held", labelled_data=str(labelled), labelled_weight=1.0)
+    # (The tiny model starts 18° off on them: the labels pull it closer instead.)
+    assert drifted > before and held < 0.5 * before, (before, held, drifted)
+
+
+def test_a_labelled_folder_without_ground_truth_is_named(tmp_path):
+    up, down = write_pairs(tmp_path, 2)
+    (tmp_path / "empty" / "train").mkdir(parents=True)
+    with pytest.raises(ValueError, match="no train/disp_up"):
+        Adapter(config(tmp_path, up, down, labelled_data=str(tmp_path / "empty")))

@@ -350,6 +350,15 @@ pub struct AdaptArgs {
     /// (`infer --method sgm --rig auto` on the pairs first, kept in the run folder).
     #[arg(long)]
     pub matcher: bool,
+    /// Labelled pairs that hold the model to what it knew: an `sd360 synth` dataset folder (its
+    /// train split), or `auto` to render 200 procedural rooms at the model's size into the run
+    /// folder first.
+    #[arg(long, value_name = "DIR|auto")]
+    pub labelled: Option<PathBuf>,
+    /// Run the network in bfloat16 (about twice as fast on CPUs with AVX512-BF16 or AMX, and on
+    /// GPUs; slower elsewhere).
+    #[arg(long)]
+    pub bf16: bool,
 }
 
 #[derive(Debug, Args)]

@@ -96,6 +96,41 @@ fn adapt_with_the_matcher_matches_the_pairs_first_and_trains_on_its_maps() {
 }
 
 #[test]
+fn adapt_with_labelled_auto_renders_rooms_at_the_models_size_and_fits_them() {
+    if !repo(".venv/bin/python").is_file() {
+        eprintln!("skipped: no .venv (bash scripts/setup.sh makes it)");
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("rig.onnx");
+    let (so, se) = adapt_tiny(dir.path(), &out, &["--steps", "2", "--labelled", "auto", "--bf16"]);
+    assert!(so.contains("adapted in 2 steps"), "{so}");
+    let run = dir.path().join("rig.adapt");
+    let disp = run.join("labelled/train/disp_up/0.npy");
+    let header = std::fs::read(&disp).unwrap_or_else(|e| panic!("{}: {e}\n{se}", disp.display()));
+    assert!(String::from_utf8_lossy(&header[..128]).contains("(64, 128)"), "the tiny model's size");
+    let rooms = std::fs::read_dir(run.join("labelled/train/image_up")).unwrap().count();
+    assert_eq!(rooms, 200);
+    let log = std::fs::read_to_string(run.join("log.jsonl")).unwrap();
+    assert!(log.lines().filter(|l| l.contains("\"labelled\"")).count() == 2, "{log}");
+}
+
+#[test]
+fn adapt_names_a_labelled_folder_without_ground_truth() {
+    let dir = tempfile::tempdir().unwrap();
+    let (up, down) = pairs(dir.path(), 2);
+    let o = Command::new(env!("CARGO_BIN_EXE_sd360"))
+        .arg("adapt")
+        .args([Path::new("--top-dir"), &up, Path::new("--bottom-dir"), &down])
+        .args(["-o", dir.path().join("x.onnx").to_str().unwrap(), "--labelled"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let se = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && se.contains("no train/disp_up"), "{se}");
+}
+
+#[test]
 fn adapt_says_what_to_install_without_python() {
     let dir = tempfile::tempdir().unwrap();
     let (up, down) = pairs(dir.path(), 2);

@@ -29,6 +29,11 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
     if let Some(m) = &a.model {
         sd360_core::model::Model::from_path(m)?;
     }
+    if let Some(d) = a.labelled.as_ref().filter(|d| d.as_os_str() != "auto") {
+        if !d.join("train").join("disp_up").is_dir() {
+            bail!("--labelled {}: no train/disp_up in it (a folder written by sd360 synth --split train)", d.display());
+        }
+    }
     let python = Python::find(a.python.as_deref())?;
     python.check()?;
     let run_dir = a.run_dir.clone().unwrap_or_else(|| a.output.with_extension("adapt"));
@@ -44,6 +49,10 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
         }
     };
     let matcher_dir = if a.matcher { Some(matcher_maps(a, &run_dir)?) } else { None };
+    let labelled = match &a.labelled {
+        Some(d) if d.as_os_str() == "auto" => Some(render_labelled(&init, &run_dir)?),
+        other => other.clone(),
+    };
     let exported = run_dir.join("adapted.onnx");
     let mut cmd = python.command();
     cmd.args(["-m", "sd360_torch"]);
@@ -69,6 +78,12 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
     }
     if let Some(d) = &matcher_dir {
         cmd.arg("--matcher-dir").arg(d);
+    }
+    if let Some(d) = &labelled {
+        cmd.arg("--labelled-data").arg(d);
+    }
+    if a.bf16 {
+        cmd.arg("--bf16");
     }
     // Ctrl-C reaches the Python run too, which checkpoints and stops; wait for it.
     let _ = ctrlc::set_handler(|| {});
@@ -124,6 +139,27 @@ fn matcher_maps(a: &AdaptArgs, run_dir: &Path) -> Result<PathBuf> {
     let status = cmd.status().context("cannot run the matcher")?;
     if !status.success() {
         bail!("the matcher failed on the pairs ({status}; its messages are above)");
+    }
+    Ok(dir)
+}
+
+/// Rooms of this binary's own renderer (the default model's domain) with their ground truth, at
+/// the starting model's size, in `RUN/labelled` (a resumed run keeps those already rendered).
+fn render_labelled(init: &Path, run_dir: &Path) -> Result<PathBuf> {
+    const ROOMS: u32 = 200;
+    let height = sd360_core::model::Model::from_path(init)?.info.trained_height;
+    let dir = run_dir.join("labelled");
+    let exe = std::env::current_exe().context("cannot find this program to render the labelled pairs")?;
+    let mut cmd = Command::new(exe);
+    cmd.arg("synth")
+        .arg("--out")
+        .arg(&dir)
+        .args(["--split", "train", "--count", &ROOMS.to_string(), "--height", &height.to_string()])
+        .args(["--seed", "17"]);
+    eprintln!("sd360 adapt: {ROOMS} labelled rooms at {height} rows, in {}", dir.display());
+    let status = cmd.status().context("cannot run the renderer")?;
+    if !status.success() {
+        bail!("rendering the labelled pairs failed ({status}; its messages are above)");
     }
     Ok(dir)
 }
