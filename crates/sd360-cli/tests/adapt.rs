@@ -8,6 +8,15 @@ fn repo(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").join(rel)
 }
 
+/// Whether the checkout has the Python trainer (else the test says it is skipped).
+fn have_venv() -> bool {
+    let there = repo(".venv/bin/python").is_file();
+    if !there {
+        eprintln!("skipped: no .venv (bash scripts/setup.sh makes it)");
+    }
+    there
+}
+
 /// `n` pairs at a constant disparity of 4 rows: windows of one tall smooth-noise texture.
 fn pairs(dir: &Path, n: usize) -> (PathBuf, PathBuf) {
     let (up, down) = (dir.join("up"), dir.join("down"));
@@ -60,8 +69,7 @@ fn adapt_tiny(dir: &Path, out: &Path, extra: &[&str]) -> (String, String) {
 
 #[test]
 fn adapt_runs_the_python_trainer_and_writes_a_model() {
-    if !repo(".venv/bin/python").is_file() {
-        eprintln!("skipped: no .venv (bash scripts/setup.sh makes it)");
+    if !have_venv() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -76,8 +84,7 @@ fn adapt_runs_the_python_trainer_and_writes_a_model() {
 
 #[test]
 fn adapt_with_the_matcher_matches_the_pairs_first_and_trains_on_its_maps() {
-    if !repo(".venv/bin/python").is_file() {
-        eprintln!("skipped: no .venv (bash scripts/setup.sh makes it)");
+    if !have_venv() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
@@ -97,8 +104,7 @@ fn adapt_with_the_matcher_matches_the_pairs_first_and_trains_on_its_maps() {
 
 #[test]
 fn adapt_with_labelled_auto_renders_rooms_at_the_models_size_and_fits_them() {
-    if !repo(".venv/bin/python").is_file() {
-        eprintln!("skipped: no .venv (bash scripts/setup.sh makes it)");
+    if !have_venv() {
         return;
     }
     let dir = tempfile::tempdir().unwrap();
