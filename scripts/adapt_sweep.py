@@ -60,7 +60,10 @@ def main() -> None:
     ap.add_argument("--matcher-weight", type=float, default=1.0)
     ap.add_argument("--labelled-data", help="labelled pairs (a synth dataset root) as a second anchor")
     ap.add_argument("--labelled-weight", type=float, default=1.0)
+    ap.add_argument("--matcher-min-confidence", type=float, default=0.5)
     ap.add_argument("--bf16", action="store_true")
+    ap.add_argument("--only", nargs="+", metavar="PREFIX",
+                    help="train only the parameters whose names start so (e.g. feature.colour)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     splits = {k: split_pairs(Path(v), a.eval_pairs) for k, v in (s.split("=", 1) for s in a.splits)}
@@ -70,9 +73,14 @@ def main() -> None:
                       anchor_weight=a.anchor_weight, anchor_inside=a.anchor_inside, scales=tuple(a.scales),
                       baseline=a.baseline, val_every=a.eval_every, checkpoint_every=a.eval_every,
                       matcher_dir=a.matcher_dir, matcher_weight=a.matcher_weight,
+                      matcher_min_confidence=a.matcher_min_confidence,
                       labelled_data=a.labelled_data, labelled_weight=a.labelled_weight, bf16=a.bf16,
                       progress=False)
     ad = Adapter(cfg)
+    if a.only:
+        for name, p in ad.model.named_parameters():
+            p.requires_grad_(name.startswith(tuple(a.only)))
+        ad.opt = torch.optim.Adam([p for p in ad.model.parameters() if p.requires_grad], lr=a.lr)
     ad.resume()
     curve = Path(a.out) / "curve.jsonl"
 
