@@ -420,43 +420,54 @@ fn a_second_signal_stops_at_once_and_leaves_no_partial_pair() {
             image::imageops::resize(&rgb, 2048, 1024, image::imageops::FilterType::Triangle).save(&p).unwrap();
         }
     }
-    let child = Command::new(env!("CARGO_BIN_EXE_sd360"))
-        .args(["infer", "--top-dir"])
-        .args([&up, Path::new("--bottom-dir"), &down, Path::new("--out-dir"), &out, Path::new("--model")])
-        .arg(repo("tests/fixtures/tiny.onnx"))
-        .args(["--outputs", "depth,disparity,preview,ply", "--format", "exr", "--threads", "1"])
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let start = std::time::Instant::now();
-    while !out.join("000.cloud.ply").exists() {
-        assert!(start.elapsed().as_secs() < 60, "no output after a minute");
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    // The second signal only once the first is handled: two sent at once may merge into one
-    // (signals do not queue) when the child is not scheduled in between.
-    let mut child = child;
-    let stderr = child.stderr.take().unwrap();
-    let (tx, rx) = std::sync::mpsc::channel();
-    let reader = std::thread::spawn(move || {
-        use std::io::BufRead;
-        let mut all = String::new();
-        for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
-            let _ = tx.send(line.clone());
-            all += &line;
-            all.push('\n');
+    // The pair in flight may finish before the second signal arrives (then the run stops as after
+    // one signal, exit 1): try again, the first signal later into the next pair.
+    let mut attempt = 0;
+    let (status, e) = loop {
+        let _ = std::fs::remove_dir_all(&out);
+        let child = Command::new(env!("CARGO_BIN_EXE_sd360"))
+            .args(["infer", "--top-dir"])
+            .args([&up, Path::new("--bottom-dir"), &down, Path::new("--out-dir"), &out, Path::new("--model")])
+            .arg(repo("tests/fixtures/tiny.onnx"))
+            .args(["--outputs", "depth,disparity,preview,ply", "--format", "exr", "--threads", "1"])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let start = std::time::Instant::now();
+        while !out.join("000.cloud.ply").exists() {
+            assert!(start.elapsed().as_secs() < 60, "no output after a minute");
+            std::thread::sleep(std::time::Duration::from_millis(5));
         }
-        all
-    });
-    let kill = || assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) }, 0);
-    kill();
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
-    while !rx.recv_timeout(std::time::Duration::from_secs(30)).unwrap().contains("stopping after the pair in flight") {
-        assert!(std::time::Instant::now() < deadline, "the first signal was not acknowledged");
-    }
-    kill();
-    let status = child.wait().unwrap();
-    let e = reader.join().unwrap();
+        std::thread::sleep(std::time::Duration::from_millis(100 << attempt));
+        // The second signal only once the first is handled: two sent at once may merge into one
+        // (signals do not queue) when the child is not scheduled in between.
+        let mut child = child;
+        let stderr = child.stderr.take().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        let reader = std::thread::spawn(move || {
+            use std::io::BufRead;
+            let mut all = String::new();
+            for line in std::io::BufReader::new(stderr).lines().map_while(Result::ok) {
+                let _ = tx.send(line.clone());
+                all += &line;
+                all.push('\n');
+            }
+            all
+        });
+        let kill = || assert_eq!(unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGINT) }, 0);
+        kill();
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+        while !rx.recv_timeout(std::time::Duration::from_secs(30)).unwrap().contains("stopping after the pair in flight") {
+            assert!(std::time::Instant::now() < deadline, "the first signal was not acknowledged");
+        }
+        kill();
+        let status = child.wait().unwrap();
+        let e = reader.join().unwrap();
+        attempt += 1;
+        if status.code() != Some(1) || attempt == 4 {
+            break (status, e);
+        }
+    };
     let o = std::process::Output { status, stdout: Vec::new(), stderr: e.clone().into_bytes() };
     assert_eq!(o.status.code(), Some(130), "{e}");
     assert!(e.contains("second signal") && e.contains("--skip-existing"), "{e}");
