@@ -261,7 +261,7 @@ class Adapter:
         return crop_wrap(disp.float(), pad)
 
     def labelled_term(self) -> torch.Tensor:
-        """The supervised loss on a batch of the labelled pairs (fresh augmentation every step)."""
+        """The supervised loss on a batch of the labelled pairs (fresh crops every step)."""
         self.labelled.set_epoch(self.step)
         samples = [self.labelled[int(i)] for i in self.rng.integers(len(self.labelled), size=self.cfg.batch_size)]
         top, bottom, polar, gt, valid = (torch.stack([s[k] for s in samples]).to(self.device)
