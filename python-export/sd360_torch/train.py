@@ -453,7 +453,14 @@ class Trainer:
 def main(cfg: TrainConfig) -> dict:
     trainer = Trainer(cfg)
     try:
-        return trainer.fit()
+        summary = trainer.fit()
+        if dist.is_initialized():
+            # Rank 0 validates and saves after the last step while the others are done; a rank
+            # tearing gloo down while its peer still holds the connection aborted once in CI
+            # ("terminate called without an active exception"). Leave together (not after an
+            # error, where the peers would wait for the failed rank forever).
+            dist.barrier()
+        return summary
     finally:
         if dist.is_initialized():
             dist.destroy_process_group()
