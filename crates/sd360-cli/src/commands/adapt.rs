@@ -123,23 +123,19 @@ pub fn adapt(a: &AdaptArgs) -> Result<()> {
 /// directory mode, so a resumed run keeps the maps already there).
 fn matcher_maps(a: &AdaptArgs, run_dir: &Path) -> Result<PathBuf> {
     let dir = run_dir.join("matcher");
-    let exe = std::env::current_exe().context("cannot find this program to run the matcher")?;
-    let mut cmd = Command::new(exe);
-    cmd.args(["infer", "--method", "sgm", "--rig", "auto", "--outputs", "disparity,confidence"])
-        .args(["--format", "npy", "--skip-existing", "--top-dir"])
-        .arg(&a.top_dir)
-        .arg("--bottom-dir")
-        .arg(&a.bottom_dir)
-        .arg("--out-dir")
-        .arg(&dir);
-    if let Some(t) = a.threads {
-        cmd.args(["--threads", &t.to_string()]);
-    }
     eprintln!("sd360 adapt: the matcher's maps of the pairs, in {}", dir.display());
-    let status = cmd.status().context("cannot run the matcher")?;
-    if !status.success() {
-        bail!("the matcher failed on the pairs ({status}; its messages are above)");
-    }
+    run_this_program("the matcher on the pairs", |cmd| {
+        cmd.args(["infer", "--method", "sgm", "--rig", "auto", "--outputs", "disparity,confidence"])
+            .args(["--format", "npy", "--skip-existing", "--top-dir"])
+            .arg(&a.top_dir)
+            .arg("--bottom-dir")
+            .arg(&a.bottom_dir)
+            .arg("--out-dir")
+            .arg(&dir);
+        if let Some(t) = a.threads {
+            cmd.args(["--threads", &t.to_string()]);
+        }
+    })?;
     Ok(dir)
 }
 
@@ -149,19 +145,28 @@ fn render_labelled(init: &Path, run_dir: &Path) -> Result<PathBuf> {
     const ROOMS: u32 = 200;
     let height = sd360_core::model::Model::from_path(init)?.info.trained_height;
     let dir = run_dir.join("labelled");
-    let exe = std::env::current_exe().context("cannot find this program to render the labelled pairs")?;
-    let mut cmd = Command::new(exe);
-    cmd.arg("synth")
-        .arg("--out")
-        .arg(&dir)
-        .args(["--split", "train", "--count", &ROOMS.to_string(), "--height", &height.to_string()])
-        .args(["--seed", "17"]);
     eprintln!("sd360 adapt: {ROOMS} labelled rooms at {height} rows, in {}", dir.display());
-    let status = cmd.status().context("cannot run the renderer")?;
-    if !status.success() {
-        bail!("rendering the labelled pairs failed ({status}; its messages are above)");
-    }
+    run_this_program("the renderer of the labelled pairs", |cmd| {
+        cmd.arg("synth")
+            .arg("--out")
+            .arg(&dir)
+            .args(["--split", "train", "--count", &ROOMS.to_string(), "--height", &height.to_string()])
+            .args(["--seed", "17"]);
+    })?;
     Ok(dir)
+}
+
+/// Runs another command of this binary (`args` adds its arguments) to the end; its messages go
+/// straight to the terminal.
+fn run_this_program(what: &str, args: impl FnOnce(&mut Command)) -> Result<()> {
+    let exe = std::env::current_exe().with_context(|| format!("cannot find this program to run {what}"))?;
+    let mut cmd = Command::new(exe);
+    args(&mut cmd);
+    let status = cmd.status().with_context(|| format!("cannot run {what}"))?;
+    if !status.success() {
+        bail!("{what} failed ({status}; its messages are above)");
+    }
+    Ok(())
 }
 
 /// A Python interpreter and the PYTHONPATH that makes `sd360_torch` importable from a checkout.
