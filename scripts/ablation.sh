@@ -13,9 +13,10 @@ steps=${1:-1800}
 threads=${THREADS:-1}
 data=${ABLATION_DATA:-../data/synth256}
 out=${ABLATION_OUT:-../runs/ablation}
+bf16=$(bash scripts/bf16_flag.sh)  # bfloat16 only where it is native
 cd python-export
 common=(--data "$data" --dataset-name "sd360-synth v1 rooms, 256x512, seed 2026" --height 256
-        --width-div 2 --max-blocks 2 --crop-width 128 --batch-size 2 --bf16 --workers 1 --seed 1
+        --width-div 2 --max-blocks 2 --crop-width 128 --batch-size 2 $bf16 --workers 1 --seed 1
         --epochs 1000 --lr-decay-epoch 1000 --total-steps "$steps"
         --val-limit 16 --val-every-steps 300 --checkpoint-every-steps 100 --no-progress)
 py() { PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" "$@"; }

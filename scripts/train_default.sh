@@ -32,10 +32,11 @@ mkdir -p runs
 # epochs at lr 1e-3 and the last 20 % at 1e-4 (400 + 100); scaled to this budget the drop falls at
 # epoch 6. The flag was 32 while the budget was open-ended and became 6 at step 7581 (76 %, in epoch
 # 6): steps up to 7581 ran at 1e-3, every later one at 1e-4 (the log records each step's lr).
+bf16=$(bash scripts/bf16_flag.sh)  # bfloat16 only where it is native
 cd python-export
 PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --data "../$data" \
   --out ../runs/default256 --dataset-name "sd360-synth v1 rooms, 256x512, seed 2026" \
-  --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
+  --height 256 --crop-width 128 --batch-size 2 $bf16 --workers 1 \
   --epochs 40 --lr-decay-epoch 6 --total-steps 10004 --lcv-freeze-epochs 4 \
   --val-limit 16 --val-every-steps 250 --checkpoint-every-steps 50 \
   --time-budget "$budget" --no-progress &

@@ -19,6 +19,11 @@
 # test's disparity MAE rose from 0.397° to 0.514° and the photographic test's depth MAE from
 # 0.435 m to 0.489 m (while its disparity MAE fell from 1.103° to 1.014°). v2 starts from that run's
 # best weights when they are there (1,500 steps already paid for), else from the shipped model.
+#
+# Recipe v3 (runs/photo256-mix3): v2 with the procedural share augmented by flips and yaw rolls
+# only (--mix-augment geometry). v2 after 1,250 steps: photographic test -7 % disparity MAE but
+# procedural test +24 %; the shipped model learned those rooms without colour augmentation, and
+# that augmentation on them alone raised their error within 50 steps (issue 17's labelled anchor).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 budget=${1:-7000}   # seconds of training in this invocation
@@ -38,13 +43,14 @@ fi
 init=../models/sd360-default.onnx
 if [ -f runs/photo256/best.pt ]; then init=../runs/photo256/best.pt; fi
 mkdir -p runs
+bf16=$(bash scripts/bf16_flag.sh)  # bfloat16 only where it is native
 cd python-export
 PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --data "../$data" \
-  --out ../runs/photo256-mix \
-  --mix-data ../data/synth256 --mix-limit "$mix_count" \
-  --dataset-name "sd360-synth photographic v2, 256x512, seed 2027, $train_count rooms + $mix_count procedural rooms (seed 2026)" \
+  --out ../runs/photo256-mix3 \
+  --mix-data ../data/synth256 --mix-limit "$mix_count" --mix-augment geometry \
+  --dataset-name "sd360-synth photographic v3, 256x512, seed 2027, $train_count rooms + $mix_count procedural rooms (seed 2026, flips and rolls only)" \
   --init-weights "$init" \
-  --height 256 --crop-width 128 --batch-size 2 --bf16 --workers 1 \
+  --height 256 --crop-width 128 --batch-size 2 $bf16 --workers 1 \
   --epochs 10 --lr 1e-4 --lr-decayed 1e-5 --lr-decay-epoch 8 --total-steps 20000 \
   --lcv-freeze-epochs 0 \
   --val-limit 16 --val-every-steps 250 --checkpoint-every-steps 50 \

@@ -30,12 +30,15 @@ TRAIN_HELP = {
     "lcv_freeze_steps": "optimiser steps the LCV filter stays fixed (overrides --lcv-freeze-epochs)",
     "crop_width": "columns of the random full-height training crops (0: full width)",
     "workers": "data loader processes",
-    "bf16": "bfloat16 autocast (CPU with AMX, or CUDA); regression stays fp32",
+    "bf16": "bfloat16 autocast (CUDA, or a CPU with AVX512-BF16 or AMX: elsewhere it is emulated, "
+            "tens of times slower, and warned about); regression stays fp32",
     "device": "auto, cpu or cuda",
     "train_limit": "use only the first N training samples",
     "mix_data": "a second dataset root whose train split joins the training samples (e.g. the "
                 "procedural rooms, so a photographic fine-tune keeps its old domain)",
     "mix_limit": "use only the first N training samples of --mix-data",
+    "mix_augment": "augmentation of the --mix-data samples: full (as the main data), geometry "
+                   "(flips and yaw rolls only) or none",
     "val_limit": "validate on the first N validation images only",
     "val_every_steps": "validate every K optimiser steps (0: after each epoch)",
     "val_wrap_pad": "circular padding columns per side for full-image validation",
@@ -206,11 +209,12 @@ def _cmd_fixtures(args) -> None:
 def _cmd_eval(args) -> None:
     from .checkpoint import load_weights
     from .data import StereoPairs
-    from .evaluate import evaluate
+    from .evaluate import evaluate, warn_if_emulated_bf16
 
     model, record = load_weights(args.weights)
     device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else
                           ("cpu" if args.device == "auto" else args.device))
+    warn_if_emulated_bf16(device, args.bf16)
     model.to(device)
     data = StereoPairs(args.data, args.split, record["preprocess"], model.cfg.height, limit=args.limit)
     metrics = evaluate(model, data, device, args.wrap_pad, args.bf16, args.baseline or record["baseline"])

@@ -48,7 +48,7 @@ from .augment import Augment
 from .checkpoint import atomic_save, load_weights, weights_record
 from .config import MAX_DISP
 from .data import StereoPairs
-from .evaluate import autocast_context
+from .evaluate import autocast_context, warn_if_emulated_bf16
 from .loss import disparity_loss
 from .preprocess import crop_wrap, normalize_colour, polar_map, wrap_pad
 
@@ -172,6 +172,7 @@ class Adapter:
         self.cfg = cfg
         self.device = torch.device("cuda" if cfg.device == "auto" and torch.cuda.is_available()
                                    else ("cpu" if cfg.device == "auto" else cfg.device))
+        warn_if_emulated_bf16(self.device, cfg.bf16)
         self.out = Path(cfg.out)
         self.out.mkdir(parents=True, exist_ok=True)
         self.model, self.record = self._load_init(Path(cfg.init))

@@ -265,8 +265,19 @@ def run_bench(sizes: list[int], *, runs: int = 3, warmup: int = 1, seed: int = 0
     log = lambda s: print(s, file=sys.stderr, flush=True)
     if runs < 1 or warmup < 0:
         raise ValueError("need runs >= 1 and warmup >= 0")
-    if engines == ENGINES and torch.cuda.is_available():
-        engines = ENGINES + (CUDA_ENGINE,)
+    skipped = []
+    if engines == ENGINES:
+        from sd360_torch.evaluate import native_bf16
+
+        if not native_bf16(torch.device("cpu")):
+            # Asked for by name it still runs; by default it would take most of the run's time.
+            engines = tuple(e for e in engines if e != "torch_bf16")
+            skipped.append({"engine": "torch_bf16",
+                            "reason": "this CPU has no bfloat16 units (PyTorch's CPU capability: "
+                                      f"{torch.backends.cpu.get_cpu_capability()}); emulated, it is "
+                                      "tens of times slower than fp32 (--engines torch_bf16 runs it)"})
+        if torch.cuda.is_available():
+            engines = engines + (CUDA_ENGINE,)
     models, results = [], []
     for h in sizes:
         models.append(prepare(h, seed, cache, width_div=width_div, max_blocks=max_blocks,
@@ -300,7 +311,7 @@ def run_bench(sizes: list[int], *, runs: int = 3, warmup: int = 1, seed: int = 0
     return {"format": BENCH_FORMAT, "torch": torch.__version__, "onnxruntime": onnxruntime.__version__,
             "numpy": np.__version__, "python": sys.version.split()[0], "cpus": os.cpu_count(),
             "runs": runs, "warmup": warmup, "seed": seed, "threads": threads or None,
-            "baseline": BASELINE_ENGINE, "models": models, "results": results}
+            "baseline": BASELINE_ENGINE, "models": models, "results": results, "skipped": skipped}
 
 
 def print_table(report: dict, file=None) -> None:
@@ -315,6 +326,8 @@ def print_table(report: dict, file=None) -> None:
         ratio = f"{r['time_ratio']:.2f}" if r.get("time_ratio") is not None else "-"
         print(f"{h:>4}x{r['input_hw'][1]:<5} {r['label'][:44]:<44} {r['median_s']:>9.3f} "
               f"{r['min_s']:>7.3f}-{r['max_s']:<7.3f} {r['peak_mib'] or 0:>9.0f} {ratio:>9}", file=file)
+    for sk in report.get("skipped", []):
+        print(f"skipped {sk['engine']}: {sk['reason']}", file=file)
 
 
 def main(args) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import warnings
 
 import torch
 from tqdm import tqdm
@@ -11,6 +12,28 @@ from .config import DEFAULT_BASELINE_M, MAX_DISP
 from .metrics import MetricAverager, image_metrics
 from .model import SD360Net
 from .preprocess import crop_wrap, wrap_pad
+
+
+def native_bf16(device: torch.device) -> bool:
+    """Whether bfloat16 runs on units of its own here (CUDA; a CPU with AVX512-BF16 or AMX). Elsewhere
+    PyTorch emulates it: a 3x3x3 convolution's forward and backward took 70x fp32's time on an
+    AVX2-only EPYC (2026-12-22), so `--bf16` there turns hours into days."""
+    if device.type != "cpu":
+        return True
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):  # a private probe; if it is gone, do not cry wolf
+        return True
+
+
+def warn_if_emulated_bf16(device: torch.device, bf16: bool) -> None:
+    """Warns when `--bf16` was asked for where it is emulated."""
+    if not bf16 or native_bf16(device):
+        return
+    warnings.warn(f"--bf16: this CPU has no bfloat16 units (PyTorch's CPU capability: "
+                  f"{torch.backends.cpu.get_cpu_capability()}); PyTorch emulates them, which is "
+                  f"tens of times slower than fp32 here. Leave --bf16 off on this machine.",
+                  stacklevel=2)
 
 
 def autocast_context(device: torch.device, bf16: bool):

@@ -164,7 +164,10 @@ def test_the_matcher_alone_moves_featureless_pairs_to_its_disparity(tmp_path):
     before = error()
     a.run()
     after = error()
-    assert after < 0.3 * before and after < 1.5, (before, after)
+    # Following the confident 9 deg only: 24 deg -> under 1.5 (Zen 5) or 2.4 (Zen 1; the 40 steps take
+    # another path in another CPU's arithmetic and settle there, 60 steps give the same). A model
+    # that also followed the 40 deg guesses would sit near 15.5.
+    assert after < 0.15 * before and after < 4.0, (before, after)
     assert "matcher" in a.history[-1] and 0.4 < a.history[-1]["matched"] < 0.6
 
 

@@ -9,11 +9,18 @@ from sd360_torch.__main__ import main
 from sd360_torch.bench import ENGINES, model_dir
 
 
-def test_bench_tiny(tmp_path, capsys):
-    cache, report_path = tmp_path / "cache", tmp_path / "bench.json"
-    args = ["--threads", "1", "bench", "--sizes", "64", "--width-div", "8", "--max-blocks", "1",
+def tiny_args(cache, report_path):
+    return ["--threads", "1", "bench", "--sizes", "64", "--width-div", "8", "--max-blocks", "1",
             "--runs", "1", "--warmup", "0", "--tame-passes", "1", "--cache", str(cache),
             "--json", str(report_path)]
+
+
+def test_bench_tiny(tmp_path, capsys, monkeypatch):
+    import sd360_torch.evaluate
+
+    monkeypatch.setattr(sd360_torch.evaluate, "native_bf16", lambda device: True)  # any CPU: all engines
+    cache, report_path = tmp_path / "cache", tmp_path / "bench.json"
+    args = tiny_args(cache, report_path)
     main(args)
     report = json.loads(report_path.read_text())
     assert "onnxruntime" in capsys.readouterr().out  # the table
@@ -48,3 +55,19 @@ def test_bench_tiny(tmp_path, capsys):
     again = json.loads(report_path.read_text())
     assert again["models"][0]["cached"] and again["results"] == []
     assert (d / "model.onnx").stat().st_mtime_ns == stamp
+
+
+def test_bench_skips_emulated_bf16_unless_asked_for(tmp_path, capsys, monkeypatch):
+    import sd360_torch.evaluate
+
+    monkeypatch.setattr(sd360_torch.evaluate, "native_bf16", lambda device: False)
+    cache, report_path = tmp_path / "cache", tmp_path / "bench.json"
+    main(tiny_args(cache, report_path))
+    report = json.loads(report_path.read_text())
+    assert [r["engine"] for r in report["results"]] == ["torch_fp32", "onnxruntime"]
+    (skipped,) = report["skipped"]
+    assert skipped["engine"] == "torch_bf16" and "no bfloat16 units" in skipped["reason"]
+    assert "skipped torch_bf16" in capsys.readouterr().out
+    main(tiny_args(cache, report_path) + ["--engines", "torch_bf16"])  # by name it runs
+    report = json.loads(report_path.read_text())
+    assert [r["engine"] for r in report["results"]] == ["torch_bf16"] and report["skipped"] == []

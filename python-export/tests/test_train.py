@@ -164,3 +164,53 @@ def test_loss_and_validation_use_valid_up_masks_where_the_data_has_them(dataset_
     for root, valid in ((masked, fake_valid_mask()), (dataset_factory({"val": 1}), gt > 0)):
         m = evaluate(Constant(), StereoPairs(root, "val"), torch.device("cpu"), progress=False)
         assert m["disp_mae"] == pytest.approx(np.abs(5.0 - gt[valid]).mean(), rel=1e-6)
+
+
+def test_mix_data_augmentation_modes(dataset_factory, tmp_path):
+    from sd360_torch.data import Augment, MixedPairs, StereoPairs
+
+    photo = dataset_factory({"train": 2, "val": 1}, masks=True)  # (another folder than the plain one)
+    procedural = dataset_factory({"train": 2})
+    t = Trainer(config(photo, tmp_path / "run", mix_data=str(procedural), mix_augment="geometry"))
+    assert isinstance(t.train_set, MixedPairs)
+    main, extra = t.train_set.parts
+    assert main.augment == Augment()  # the default recipe
+    assert extra.augment == Augment.only(hflip_prob=0.5, roll=True)
+    assert t.weights()["provenance"]["mix_augment"] == "geometry"
+
+    def farthest_column(sample, plain):
+        """How far the sample's worst column is from every column of the plain image: 0 when the
+        crop only moved columns (flip, roll, crop keep them whole), > 0 once colours changed."""
+        cols = lambda x: x.permute(2, 0, 1).reshape(x.shape[2], -1)
+        d = torch.cdist(cols(sample["top"]), cols(plain["top"]), compute_mode="donot_use_mm_for_euclid_dist")
+        return d.min(dim=1).values.max().item()
+
+    plain_photo = StereoPairs(photo, "train", limit=1)[0]
+    plain_procedural = StereoPairs(procedural, "train", limit=1)[0]
+    moved = []
+    for epoch in range(4):
+        t.train_set.set_epoch(epoch)
+        assert farthest_column(t.train_set[2], plain_procedural) < 1e-5
+        moved.append(farthest_column(t.train_set[0], plain_photo))
+    assert max(moved) > 1e-2  # the main part is still colour-augmented
+    none = Trainer(config(photo, tmp_path / "none", mix_data=str(procedural), mix_augment="none"))
+    assert none.train_set.parts[1].augment == Augment.none()
+    with pytest.raises(ValueError, match="mix_augment"):
+        Trainer(config(photo, tmp_path / "bad", mix_data=str(procedural), mix_augment="colour"))
+
+
+def test_bf16_where_the_cpu_emulates_it_is_warned_about(data, tmp_path, monkeypatch):
+    import warnings
+
+    import sd360_torch.evaluate
+
+    monkeypatch.setattr(sd360_torch.evaluate, "native_bf16", lambda device: False)
+    with pytest.warns(UserWarning, match="no bfloat16 units"):
+        Trainer(config(data, tmp_path / "run", bf16=True))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Trainer(config(data, tmp_path / "fp32", bf16=False))
+    monkeypatch.setattr(sd360_torch.evaluate, "native_bf16", lambda device: True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Trainer(config(data, tmp_path / "native", bf16=True))

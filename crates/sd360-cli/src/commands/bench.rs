@@ -498,6 +498,16 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                             )
                         });
                     }
+                    for sk in report["skipped"].as_array().into_iter().flatten() {
+                        let note = format!(
+                            "{} not timed: {}",
+                            sk["engine"].as_str().unwrap_or("?"),
+                            sk["reason"].as_str().unwrap_or("?")
+                        );
+                        if !notes.contains(&note) {
+                            notes.push(note);
+                        }
+                    }
                     python_reports.push(report);
                 }
                 Err(e) => {

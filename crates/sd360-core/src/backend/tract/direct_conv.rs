@@ -24,7 +24,8 @@ use super::direct_conv_kernel::{DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_RO
 use super::isa::Isa;
 use super::precision::Precision;
 use super::winograd::Winograd;
-use super::rewrite::{attr, attr_float, attr_int, attr_ints, attr_string, initializer_f32, node, single_use, Deconv3};
+use super::graph::{attr, attr_float, attr_int, attr_ints, attr_string, initializer_f32, node, single_use};
+use super::patterns::{deconv_3x3x3_stride_2, Deconv3};
 
 /// The ONNX op type of the fused node (not a standard op: only our loader knows it).
 pub const OP_TYPE: &str = "Sd360DirectConv";
@@ -210,7 +211,7 @@ pub fn direct_deconvs(g: &mut pb::GraphProto, isa: Isa) -> usize {
 
 fn fuse_deconv(g: &pb::GraphProto, i: usize) -> Option<Fused> {
     let nd = &g.node[i];
-    let Deconv3 { c_in, c_out, weight, bias, output_padding } = super::rewrite::deconv_3x3x3_stride_2(g, nd)?;
+    let Deconv3 { c_in, c_out, weight, bias, output_padding } = deconv_3x3x3_stride_2(g, nd)?;
     let bias = bias.unwrap_or_else(|| vec![0.0; c_out]);
     let tail = Epilogue::after(g, &nd.output[0], c_out);
     DirectDeconv::new(&weight, c_in, c_out, output_padding, bias.clone(), tail.scale.clone(), tail.shift.clone(), tail.relu).ok()?;

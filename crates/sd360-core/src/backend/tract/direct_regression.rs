@@ -16,7 +16,8 @@ use tract_onnx::tract_hir::internal::*;
 
 use super::direct_conv::{isa_attr, node_isa, with_plan_pool};
 use super::isa::Isa;
-use super::rewrite::{attr_float, attr_int, linear_weights, node, splice, RegressionMatch};
+use super::graph::{attr_float, attr_int, node, splice};
+use super::patterns::{linear_weights, RegressionMatch};
 
 /// The ONNX op type of the fused tail (not a standard op: only our loader knows it).
 pub const OP_TYPE: &str = "Sd360Regression";

@@ -4,7 +4,9 @@
 mod direct_conv;
 mod direct_conv_kernel;
 mod direct_regression;
+mod graph;
 pub mod isa;
+mod patterns;
 pub mod rewrite;
 mod schedule;
 mod winograd;

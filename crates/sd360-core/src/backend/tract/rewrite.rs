@@ -35,9 +35,9 @@
 //! the rewritten graph with the plain one (`TractOptions::rewrite`).
 
 use tract_onnx::pb;
-use tract_onnx::pb::attribute_proto::AttributeType;
-use tract_onnx::pb::tensor_proto::DataType;
+use super::graph::{attr, attr_int, attr_ints, f32_tensor, i64_tensor, initializer_i64, kernel_3x3x3, node, producer, single_use, splice, static_shape, Kernel3};
 use super::isa::Isa;
+use super::patterns::{deconv_3x3x3_stride_2, find_regression, linear_weights, Deconv3, RegressionMatch};
 use super::precision::Precision;
 
 /// Elements of one band of the upsampled volume (rows x W x bins): 8 Mi floats, 32 MiB.
@@ -136,79 +136,6 @@ pub fn regression(g: &mut pb::GraphProto, band_elements: usize) -> Result<Option
         bands.len(),
         rows_per_band
     )))
-}
-
-pub(super) struct RegressionMatch {
-    /// Resize, Gather, Softmax, Mul, ReduceSum: indices into the node list.
-    pub nodes: [usize; 5],
-    pub cost: String,
-    pub bins: Vec<f32>,
-    pub n: usize,
-    pub d: usize,
-    pub h: usize,
-    pub w: usize,
-    pub k: usize,
-    pub out_h: usize,
-    pub out_w: usize,
-}
-
-fn find_regression(g: &pb::GraphProto) -> Option<RegressionMatch> {
-    let producer = |name: &str| producer(g, name);
-    let single_use = |name: &str| single_use(g, name);
-    let out = g.output.iter().find(|o| o.name == "disparity")?;
-    let rs = producer(&out.name)?;
-    let reduce = &g.node[rs];
-    if reduce.op_type != "ReduceSum" || attr(reduce, "keepdims").map_or(1, |a| a.i) != 0 {
-        return None;
-    }
-    if initializer_i64(g, reduce.input.get(1)?)? != [1] {
-        return None;
-    }
-    let mu = producer(&reduce.input[0])?;
-    let mul = &g.node[mu];
-    if mul.op_type != "Mul" || !single_use(&reduce.input[0]) {
-        return None;
-    }
-    // Mul(softmax, bins) in either order.
-    let (sm_out, (bins_dims, bins)) = mul.input.iter().enumerate().find_map(|(i, name)| {
-        initializer_f32(g, name).map(|b| (mul.input[1 - i].clone(), b))
-    })?;
-    let sm = producer(&sm_out)?;
-    let softmax = &g.node[sm];
-    if softmax.op_type != "Softmax" || attr(softmax, "axis")?.i != 1 || !single_use(&sm_out) {
-        return None;
-    }
-    let ga = producer(&softmax.input[0])?;
-    let gather = &g.node[ga];
-    if gather.op_type != "Gather" || attr(gather, "axis")?.i != 1 || !single_use(&softmax.input[0]) {
-        return None;
-    }
-    let index = initializer_i64(g, gather.input.get(1)?)?;
-    if index != [0] || !initializer_dims(g, &gather.input[1])?.is_empty() {
-        return None; // a scalar 0: the singleton channel, dropped
-    }
-    let rz = producer(&gather.input[0])?;
-    let resize = &g.node[rz];
-    let text = |n: &pb::NodeProto, a: &str| attr(n, a).map(|a| String::from_utf8_lossy(&a.s).into_owned());
-    if resize.op_type != "Resize"
-        || text(resize, "mode")? != "linear"
-        || text(resize, "coordinate_transformation_mode")? != "half_pixel"
-        || attr(resize, "exclude_outside").is_some_and(|a| a.i != 0)
-        || !single_use(&gather.input[0])
-    {
-        return None;
-    }
-    let sizes = initializer_i64(g, resize.input.get(3)?)?;
-    let cost = resize.input[0].clone();
-    let shape = static_shape(g, &cost)?;
-    let [n, one, d, h, w] = <[usize; 5]>::try_from(shape).ok()?;
-    let sizes: Vec<usize> = sizes.iter().map(|&s| usize::try_from(s).ok()).collect::<Option<_>>()?;
-    let [sn, s1, k, out_h, out_w] = <[usize; 5]>::try_from(sizes).ok()?;
-    // The bins lie along the (post-gather) bin axis.
-    if (sn, s1, one) != (n, 1, 1) || bins.len() != k || bins_dims != [1, k as i64, 1, 1] {
-        return None;
-    }
-    Some(RegressionMatch { nodes: [rz, ga, sm, mu, rs], cost, bins, n, d, h, w, k, out_h, out_w })
 }
 
 /// The first aggregation convolution split into a once-per-tap 2-D convolution of the top
@@ -394,46 +321,6 @@ pub fn deconvolutions(g: &mut pb::GraphProto) -> usize {
     count
 }
 
-/// A stride-2, 3x3x3, pad-1 transposed convolution with initializer weights
-/// (`[c_in][c_out][3][3][3]`), its optional bias and output padding (0 or 1).
-pub(super) struct Deconv3 {
-    pub c_in: usize,
-    pub c_out: usize,
-    pub weight: Vec<f32>,
-    pub bias: Option<Vec<f32>>,
-    pub output_padding: [usize; 3],
-}
-
-pub(super) fn deconv_3x3x3_stride_2(g: &pb::GraphProto, nd: &pb::NodeProto) -> Option<Deconv3> {
-    if nd.op_type != "ConvTranspose" || nd.input.len() < 2 || nd.output.len() != 1 {
-        return None;
-    }
-    let ints = |a: &str| attr(nd, a).map(|a| a.ints.clone());
-    let is = |a: &str, v: &[i64]| ints(a).is_none_or(|x| x == v);
-    if attr(nd, "group").is_some_and(|a| a.i != 1)
-        || attr(nd, "output_shape").is_some()
-        || attr(nd, "auto_pad").is_some_and(|a| !a.s.is_empty() && a.s != b"NOTSET")
-        || ints("strides")? != [2, 2, 2]
-        || ints("kernel_shape").is_some_and(|k| k != [3, 3, 3])
-        || ints("pads")? != [1; 6]
-        || !is("dilations", &[1, 1, 1])
-    {
-        return None;
-    }
-    let out_pad = ints("output_padding").unwrap_or_else(|| vec![0; 3]);
-    if out_pad.len() != 3 || out_pad.iter().any(|&v| v != 0 && v != 1) {
-        return None;
-    }
-    let Kernel3 { dims: [c_in, c_out], weight, bias } = kernel_3x3x3(g, nd, 1)?;
-    Some(Deconv3 {
-        c_in,
-        c_out,
-        weight,
-        bias,
-        output_padding: [0, 1, 2].map(|a| out_pad[a] as usize),
-    })
-}
-
 fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(Vec<pb::NodeProto>, Vec<pb::TensorProto>)> {
     let Deconv3 { c_in: cin, c_out: cout, weight: w, bias, output_padding } = deconv_3x3x3_stride_2(g, nd)?;
     let out_pad = output_padding.map(|v| v as i64);
@@ -527,198 +414,13 @@ fn deconv_as_convs(g: &pb::GraphProto, nd: &pb::NodeProto, p: &str) -> Option<(V
     Some((nodes, inits))
 }
 
-/// Replaces the nodes at `remove` by `new`, inserted at index `at` (which must keep the list
-/// topologically sorted), adds `inits`, and drops the value infos of the removed outputs except
-/// `out`, which the new nodes produce again.
-pub(super) fn splice(g: &mut pb::GraphProto, remove: &[usize], at: usize, new: Vec<pb::NodeProto>, inits: Vec<pb::TensorProto>, out: &str) {
-    let removed: Vec<String> = remove.iter().flat_map(|&i| g.node[i].output.clone()).collect();
-    g.value_info.retain(|v| !removed.contains(&v.name) || v.name == out);
-    reinsert(g, remove, at, new);
-    g.initializer.extend(inits);
-}
-
-/// Drops the nodes at `remove` and puts `new` at index `at` (of the old list).
-pub(super) fn reinsert(g: &mut pb::GraphProto, remove: &[usize], at: usize, mut new: Vec<pb::NodeProto>) {
-    let mut kept: Vec<pb::NodeProto> = Vec::with_capacity(g.node.len() + new.len());
-    for (i, nd) in std::mem::take(&mut g.node).into_iter().enumerate() {
-        if i == at {
-            kept.append(&mut new);
-        }
-        if !remove.contains(&i) {
-            kept.push(nd);
-        }
-    }
-    g.node = kept;
-}
-
-/// A 3x3x3 kernel `[dims[0], dims[1], 3, 3, 3]` and its optional bias.
-struct Kernel3 {
-    dims: [usize; 2],
-    weight: Vec<f32>,
-    bias: Option<Vec<f32>>,
-}
-
-/// A (transposed) convolution's 3x3x3 kernel and optional bias, both initializers; the bias must
-/// have as many values as axis `bias_axis` (0 or 1) of the kernel.
-fn kernel_3x3x3(g: &pb::GraphProto, nd: &pb::NodeProto, bias_axis: usize) -> Option<Kernel3> {
-    let (wdims, weight) = initializer_f32(g, nd.input.get(1)?)?;
-    let [a, b, 3, 3, 3] = <[i64; 5]>::try_from(wdims).ok()? else { return None };
-    let dims = [usize::try_from(a).ok()?, usize::try_from(b).ok()?];
-    let bias = match nd.input.get(2).filter(|b| !b.is_empty()) {
-        Some(name) => Some(initializer_f32(g, name).filter(|(d, _)| d == &[dims[bias_axis] as i64])?.1),
-        None => None,
-    };
-    Some(Kernel3 { dims, weight, bias })
-}
-
-/// `[n_out][n_in]` weights of 1-D linear interpolation with half-pixel centres, edges clamped
-/// (ONNX `Resize` linear/half_pixel, PyTorch `align_corners=False`).
-pub fn linear_weights(n_out: usize, n_in: usize) -> Vec<f32> {
-    let mut m = vec![0.0f64; n_out * n_in];
-    let scale = n_in as f64 / n_out as f64;
-    for o in 0..n_out {
-        let src = ((o as f64 + 0.5) * scale - 0.5).clamp(0.0, (n_in - 1) as f64);
-        let i0 = src.floor() as usize;
-        let i1 = (i0 + 1).min(n_in - 1);
-        let frac = src - i0 as f64;
-        m[o * n_in + i0] += 1.0 - frac;
-        m[o * n_in + i1] += frac;
-    }
-    m.into_iter().map(|v| v as f32).collect()
-}
-
 fn transpose(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
     (0..cols).flat_map(|c| (0..rows).map(move |r| m[r * cols + c])).collect()
-}
-
-/// Index of the node that outputs `name`.
-fn producer(g: &pb::GraphProto, name: &str) -> Option<usize> {
-    g.node.iter().position(|nd| nd.output.iter().any(|o| o == name))
-}
-
-/// Whether exactly one node reads `name` and it is not a graph output (so a rewrite may drop it).
-pub(super) fn single_use(g: &pb::GraphProto, name: &str) -> bool {
-    let uses = g.node.iter().flat_map(|nd| &nd.input).filter(|i| *i == name).count();
-    uses == 1 && !g.output.iter().any(|o| o.name == name)
-}
-
-pub(super) fn attr<'a>(n: &'a pb::NodeProto, name: &str) -> Option<&'a pb::AttributeProto> {
-    n.attribute.iter().find(|a| a.name == name)
-}
-
-pub(super) fn initializer<'a>(g: &'a pb::GraphProto, name: &str) -> Option<&'a pb::TensorProto> {
-    g.initializer.iter().find(|t| t.name == name)
-}
-
-fn initializer_dims(g: &pb::GraphProto, name: &str) -> Option<Vec<i64>> {
-    initializer(g, name).map(|t| t.dims.clone())
-}
-
-pub(super) fn initializer_f32(g: &pb::GraphProto, name: &str) -> Option<(Vec<i64>, Vec<f32>)> {
-    let t = initializer(g, name)?;
-    if t.data_type != DataType::Float as i32 {
-        return None;
-    }
-    let values = if t.raw_data.is_empty() {
-        t.float_data.clone()
-    } else {
-        t.raw_data.chunks_exact(4).map(|b| f32::from_le_bytes(b.try_into().unwrap())).collect()
-    };
-    Some((t.dims.clone(), values))
-}
-
-fn initializer_i64(g: &pb::GraphProto, name: &str) -> Option<Vec<i64>> {
-    let t = initializer(g, name)?;
-    if t.data_type != DataType::Int64 as i32 {
-        return None;
-    }
-    Some(if t.raw_data.is_empty() {
-        t.int64_data.clone()
-    } else {
-        t.raw_data.chunks_exact(8).map(|b| i64::from_le_bytes(b.try_into().unwrap())).collect()
-    })
-}
-
-/// The fully static shape the exporter recorded for a value (graph output or value_info).
-fn static_shape(g: &pb::GraphProto, name: &str) -> Option<Vec<usize>> {
-    use pb::tensor_shape_proto::dimension::Value;
-    use pb::type_proto::Value as Type;
-    let info = g.output.iter().chain(&g.value_info).find(|v| v.name == name)?;
-    let Some(Type::TensorType(t)) = info.r#type.as_ref()?.value.as_ref() else { return None };
-    t.shape
-        .as_ref()?
-        .dim
-        .iter()
-        .map(|d| match d.value {
-            Some(Value::DimValue(v)) => usize::try_from(v).ok(),
-            _ => None,
-        })
-        .collect()
-}
-
-fn f32_tensor(name: &str, dims: &[usize], data: Vec<f32>) -> pb::TensorProto {
-    tensor(name, dims, DataType::Float, data.iter().flat_map(|v| v.to_le_bytes()).collect())
-}
-
-fn i64_tensor(name: &str, dims: &[usize], data: &[i64]) -> pb::TensorProto {
-    tensor(name, dims, DataType::Int64, data.iter().flat_map(|v| v.to_le_bytes()).collect())
-}
-
-fn tensor(name: &str, dims: &[usize], data_type: DataType, raw_data: Vec<u8>) -> pb::TensorProto {
-    pb::TensorProto {
-        name: name.into(),
-        dims: dims.iter().map(|&d| d as i64).collect(),
-        data_type: data_type as i32,
-        raw_data,
-        ..Default::default()
-    }
-}
-
-pub(super) fn node(op: &str, inputs: &[&str], outputs: &[&str], attribute: Vec<pb::AttributeProto>) -> pb::NodeProto {
-    pb::NodeProto {
-        name: format!("{}:{op}", outputs[0]),
-        op_type: op.into(),
-        input: inputs.iter().map(|s| s.to_string()).collect(),
-        output: outputs.iter().map(|s| s.to_string()).collect(),
-        attribute,
-        ..Default::default()
-    }
-}
-
-pub(super) fn attr_int(name: &str, i: i64) -> pb::AttributeProto {
-    pb::AttributeProto { name: name.into(), r#type: AttributeType::Int as i32, i, ..Default::default() }
-}
-
-pub(super) fn attr_ints(name: &str, ints: &[i64]) -> pb::AttributeProto {
-    pb::AttributeProto { name: name.into(), r#type: AttributeType::Ints as i32, ints: ints.to_vec(), ..Default::default() }
-}
-
-pub(super) fn attr_string(name: &str, s: &str) -> pb::AttributeProto {
-    pb::AttributeProto { name: name.into(), r#type: AttributeType::String as i32, s: s.as_bytes().to_vec(), ..Default::default() }
-}
-
-pub(super) fn attr_float(name: &str, floats: &[f32]) -> pb::AttributeProto {
-    pb::AttributeProto { name: name.into(), r#type: AttributeType::Floats as i32, floats: floats.to_vec(), ..Default::default() }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn interpolation_weights_match_half_pixel_resizing() {
-        // Upsampling 2 -> 4: output centres at input coordinates -0.25, 0.25, 0.75, 1.25.
-        let m = linear_weights(4, 2);
-        assert_eq!(m, vec![1.0, 0.0, 0.75, 0.25, 0.25, 0.75, 0.0, 1.0]);
-        // Every row sums to one, at non-integer scales too.
-        for (o, i) in [(204, 51), (9, 7), (5, 5), (3, 8)] {
-            let m = linear_weights(o, i);
-            for r in m.chunks(i) {
-                assert!((r.iter().sum::<f32>() - 1.0).abs() < 1e-6, "{o}x{i}");
-            }
-        }
-        assert_eq!(linear_weights(5, 5), (0..25).map(|j| if j % 6 == 0 { 1.0 } else { 0.0 }).collect::<Vec<_>>());
-    }
 
     #[test]
     fn transpose_swaps_axes() {

@@ -12,7 +12,7 @@ use tract_onnx::pb;
 use tract_onnx::tract_hir::internal::*;
 
 use super::direct_conv::OP_TYPE as DIRECT_CONV;
-use super::rewrite::{attr, initializer, node, reinsert};
+use super::graph::{attr, initializer, node, reinsert};
 
 /// The ONNX op type of the ordering node (not a standard op: only our loader knows it).
 pub const OP_TYPE: &str = "Sd360After";
@@ -30,7 +30,7 @@ pub fn side_branches_first(g: &mut pb::GraphProto) -> usize {
     let mut count = 0;
     let names: Vec<String> = g.node.iter().flat_map(|nd| nd.output.clone()).collect();
     for t in names {
-        let readers: Vec<usize> = (0..g.node.len()).filter(|&i| g.node[i].input.iter().any(|x| *x == t)).collect();
+        let readers: Vec<usize> = (0..g.node.len()).filter(|&i| g.node[i].input.contains(&t)).collect();
         let [a, b] = readers[..] else { continue };
         let (main, chain) = match (side_chain(g, a), side_chain(g, b)) {
             (None, Some(c)) => (a, c),
