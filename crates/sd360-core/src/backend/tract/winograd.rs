@@ -189,15 +189,19 @@ impl Winograd {
         if n == 0 || x.len() != self.c_in * n || y.len() != self.c_out * n {
             return Err(format!("buffers of {} and {} values for {input:?}", x.len(), y.len()));
         }
-        let lanes = match self.isa {
-            Isa::Avx512 => 16,
-            Isa::Avx2 | Isa::Portable => 8,
+        // AVX2 holds 2 vectors of tiles by 4 channels: with 3 (12 accumulators, 3 inputs and a
+        // weight: all 16 registers) the compiler spilled accumulators to the stack in the product
+        // loop and a 32-to-32 3x3x3 layer took 2.3x as long as with 2 (Zen 1)
+        let (lanes, max_vectors) = match self.isa {
+            Isa::Avx512 => (16, MAX_VECTORS),
+            Isa::Avx2 => (8, 2),
+            Isa::Portable => (8, MAX_VECTORS),
         };
         let [d, h, w] = input;
         let planes = if self.three_d { d.div_ceil(2) } else { d };
         let rows = h.div_ceil(2);
         let vectors = w.div_ceil(2).div_ceil(lanes);
-        let chunks = vectors.div_ceil(MAX_VECTORS);
+        let chunks = vectors.div_ceil(max_vectors);
         let tasks = planes * rows * chunks;
         let out = SharedOut(y.as_mut_ptr());
         let task = |t: usize| {
@@ -205,8 +209,8 @@ impl Winograd {
             // while they are still in the cache (chunk-fastest read each row twice from memory)
             let (tz, rest) = (t / (rows * chunks), t % (rows * chunks));
             let (chunk, ty) = (rest / rows, rest % rows);
-            let first = chunk * MAX_VECTORS;
-            let unit = Unit { input, tz, ty, first_tile: first * lanes, vectors: (vectors - first).min(MAX_VECTORS) };
+            let first = chunk * max_vectors;
+            let unit = Unit { input, tz, ty, first_tile: first * lanes, vectors: (vectors - first).min(max_vectors) };
             SCRATCH.with(|s| {
                 let mut s = s.borrow_mut();
                 // SAFETY: each task writes the cells of its own tiles only (disjoint planes, rows
