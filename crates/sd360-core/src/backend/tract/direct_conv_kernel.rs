@@ -14,7 +14,9 @@
 //! - AVX2: 24 columns (three 8-lane vectors) by 4 output channels, 12 accumulators of 16
 //!   registers (3 inputs and a weight fill the rest); an 8-channel block is two passes, the
 //!   second skipped when its channels do not exist (the 1-channel classifier ends).
-//!   Per input value and tap: 3 loads, 4 broadcasts, 12 FMAs.
+//!   Per input value and tap: 3 loads, 4 broadcasts, 12 FMAs. With stride 2 along rows the
+//!   row's input rows are first copied with even and odd columns apart (`DirectConv::apart`),
+//!   so the loads stay plain loads.
 //!
 //! Which one runs is [`Isa`], chosen when the graph is rewritten (`DirectConv::with_isa`).
 
@@ -215,11 +217,53 @@ impl DirectConv {
         match (self.isa, self.stride[2]) {
             (Isa::Avx512, 1) => return unsafe { self.row_avx512::<1>(x.as_ptr(), dims, taps, y) },
             (Isa::Avx512, _) => return unsafe { self.row_avx512::<2>(x.as_ptr(), dims, taps, y) },
-            (Isa::Avx2, 1) => return unsafe { self.row_avx2::<1>(x.as_ptr(), dims, taps, y) },
-            (Isa::Avx2, _) => return unsafe { self.row_avx2::<2>(x.as_ptr(), dims, taps, y) },
+            (Isa::Avx2, 1) => return unsafe { self.row_avx2(Source::input(self, x.as_ptr(), dims.input, taps), dims, y) },
+            (Isa::Avx2, _) => {
+                return ROWS_APART.with(|rows| {
+                    let mut rows = rows.borrow_mut();
+                    let mut apart_taps = [(0usize, 0usize); MAX_PLANE_TAPS];
+                    let src = unsafe { self.apart(x, dims.input, taps, &mut rows, &mut apart_taps) };
+                    unsafe { self.row_avx2(src, dims, y) }
+                })
+            }
             (Isa::Portable, _) => {}
         }
         unsafe { self.row_portable(x, dims, taps, y) }
+    }
+
+    /// Stride 2 along rows on AVX2: copies the input rows of one output row's taps (all input
+    /// channels) into `rows` with their even and odd columns apart, so that every column tap
+    /// reads consecutive values of one half. Reading every other column straight from the input
+    /// took two loads and two shuffles per vector, redone for every pass of 4 output channels;
+    /// the copy is one pass over rows each output row reads.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn apart<'a>(&self, x: &[f32], input: [usize; 3], taps: &[(usize, usize)], rows: &'a mut Vec<f32>, apart_taps: &'a mut [(usize, usize); MAX_PLANE_TAPS]) -> Source<'a> {
+        let [id, ih, iw] = input;
+        // a row: the even columns, then the odd ones from `half`
+        let half = iw.div_ceil(2);
+        let (n, chan) = (taps.len(), taps.len() * 2 * half);
+        rows.resize(self.c_in * chan, 0.0);
+        for ci in 0..self.c_in {
+            let xc = &x[ci * id * ih * iw..][..id * ih * iw];
+            for (j, &(_, roff)) in taps.iter().enumerate() {
+                let (even, odd) = rows[ci * chan + j * 2 * half..][..2 * half].split_at_mut(half);
+                unsafe { split_columns(&xc[roff..roff + iw], even, odd) };
+            }
+        }
+        for (j, &(t, _)) in taps.iter().enumerate() {
+            apart_taps[j] = (t, j * 2 * half);
+        }
+        let mut cols = ColumnTaps { base: [0; MAX_ROW_TAPS], shift: [0; MAX_ROW_TAPS], limit: [0; MAX_ROW_TAPS] };
+        for kx in 0..self.kernel[2] {
+            // output column o reads input column 2 o + s: column o + floor(s / 2) of half s mod 2
+            let s = (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
+            let parity = s.rem_euclid(2) as usize;
+            cols.base[kx] = parity * half;
+            cols.shift[kx] = s.div_euclid(2);
+            cols.limit[kx] = if parity == 0 { half } else { iw / 2 };
+        }
+        Source { x: rows.as_ptr(), chan, taps: &apart_taps[..n], cols, prefetch: false }
     }
 
     /// The same sums in plain loops, for CPUs without vectors we wrote for (and the tests'
@@ -394,31 +438,31 @@ impl DirectConv {
     /// [`Self::row_avx512`] on AVX2: 24 columns by 4 channels per pass (see the module's notes).
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn row_avx2<const STRIDE: usize>(&self, x: *const f32, dims: Dims, taps: &[(usize, usize)], y: *mut f32) {
+    unsafe fn row_avx2(&self, src: Source, dims: Dims, y: *mut f32) {
         use std::arch::x86_64::*;
-        let [id, ih, iw] = dims.input;
+        let Source { x, chan: chan_in, taps, cols, prefetch } = src;
         let (own, stored) = (dims.output[2], dims.columns());
         let kw = self.kernel[2];
         let ktaps: usize = self.kernel.iter().product();
-        let chan_in = id * ih * iw;
         let chan_out = dims.channel_out();
         let step = dims.place.step[2];
-        // per column tap: the input column of the tile's first output, and per vector of input
-        // (3, or 6 for stride 2) its lanes inside the row: all (a plain load), some (a masked one)
+        // per column tap: where the tile's first output reads (the row's base plus a column),
+        // and per vector of input its lanes inside the row: all (a plain load), some (a masked one)
         let mut start = [0isize; MAX_ROW_TAPS];
-        let mut load = [[_mm256_setzero_si256(); 6]; MAX_ROW_TAPS];
-        let mut full = [[false; 6]; MAX_ROW_TAPS];
+        let mut load = [[_mm256_setzero_si256(); 3]; MAX_ROW_TAPS];
+        let mut full = [[false; 3]; MAX_ROW_TAPS];
         let mut w0 = 0;
         while w0 < own {
             for kx in 0..kw {
-                start[kx] = (w0 * STRIDE) as isize + (kx * self.dilation[2]) as isize - self.pad_begin[2] as isize;
-                for u in 0..3 * STRIDE {
-                    let (lo, hi) = lane_range(start[kx] + 8 * u as isize, iw, 8);
+                let col = w0 as isize + cols.shift[kx];
+                start[kx] = cols.base[kx] as isize + col;
+                for u in 0..3 {
+                    let (lo, hi) = lane_range(col + 8 * u as isize, cols.limit[kx], 8);
                     load[kx][u] = lane_mask_avx2(lo, hi);
                     full[kx][u] = lo == 0 && hi == 8;
                 }
             }
-            let window = row_window(start[0], (TILE_AVX2 * STRIDE + (kw - 1) * self.dilation[2]) as isize, iw);
+            let window = if prefetch { row_window(start[0], (TILE_AVX2 + (kw - 1) * self.dilation[2]) as isize, cols.limit[0]) } else { (0, 0) };
             macro_rules! ld {
                 ($p:expr, $kx:expr, $u:expr) => {{
                     // masked-off lanes are never read, so the address may lie outside
@@ -426,21 +470,10 @@ impl DirectConv {
                     if full[$kx][$u] { _mm256_loadu_ps(at) } else { _mm256_maskload_ps(at, load[$kx][$u]) }
                 }};
             }
-            // the even lanes of 16 consecutive values: 8 outputs 2 apart
-            macro_rules! even {
-                ($lo:expr, $hi:expr) => {{
-                    let s = _mm256_shuffle_ps::<0b10_00_10_00>($lo, $hi); // lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6
-                    _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(s)))
-                }};
-            }
             macro_rules! inputs {
                 ($p:expr, $kx:expr) => {{
                     let p = $p;
-                    if STRIDE == 1 {
-                        [ld!(p, $kx, 0), ld!(p, $kx, 1), ld!(p, $kx, 2)]
-                    } else {
-                        [even!(ld!(p, $kx, 0), ld!(p, $kx, 1)), even!(ld!(p, $kx, 2), ld!(p, $kx, 3)), even!(ld!(p, $kx, 4), ld!(p, $kx, 5))]
-                    }
+                    [ld!(p, $kx, 0), ld!(p, $kx, 1), ld!(p, $kx, 2)]
                 }};
             }
             for block in 0..self.c_out.div_ceil(CO_BLOCK) {
@@ -653,6 +686,67 @@ impl SharedOut {
     }
 }
 
+/// The input rows one output row reads, as the AVX2 row kernel takes them: `x` with channels
+/// `chan` apart, the (plane tap, row offset) of each row of taps, and where each column tap reads.
+#[derive(Clone, Copy)]
+struct Source<'a> {
+    x: *const f32,
+    chan: usize,
+    taps: &'a [(usize, usize)],
+    cols: ColumnTaps,
+    /// Whether to fetch the next channel's rows ahead (not for a copy just written).
+    prefetch: bool,
+}
+
+/// Per column tap `kx`: output column `o` reads column `o + shift` of the row of `limit` columns
+/// that starts `base` values into each tap's row.
+#[derive(Clone, Copy)]
+struct ColumnTaps {
+    base: [usize; MAX_ROW_TAPS],
+    shift: [isize; MAX_ROW_TAPS],
+    limit: [usize; MAX_ROW_TAPS],
+}
+
+impl<'a> Source<'a> {
+    /// The input itself (stride 1 along rows).
+    fn input(conv: &DirectConv, x: *const f32, input: [usize; 3], taps: &'a [(usize, usize)]) -> Self {
+        let mut cols = ColumnTaps { base: [0; MAX_ROW_TAPS], shift: [0; MAX_ROW_TAPS], limit: [input[2]; MAX_ROW_TAPS] };
+        for kx in 0..conv.kernel[2] {
+            cols.shift[kx] = (kx * conv.dilation[2]) as isize - conv.pad_begin[2] as isize;
+        }
+        Source { x, chan: input.iter().product(), taps, cols, prefetch: true }
+    }
+}
+
+thread_local! {
+    /// [`DirectConv::apart`]'s copies, kept per thread between rows and runs.
+    static ROWS_APART: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `even[i] = row[2 i]`, `odd[i] = row[2 i + 1]` (`even` holds `ceil(len / 2)`, `odd` at least
+/// `len / 2`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn split_columns(row: &[f32], even: &mut [f32], odd: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = row.len();
+    assert!(even.len() >= n.div_ceil(2) && odd.len() >= n / 2);
+    let mut i = 0;
+    while 2 * i + 16 <= n {
+        unsafe {
+            let (a, b) = (_mm256_loadu_ps(row.as_ptr().add(2 * i)), _mm256_loadu_ps(row.as_ptr().add(2 * i + 8)));
+            // a0 a2 b0 b2 | a4 a6 b4 b6, then the 64-bit pairs in order (odd: a1 a3 ...)
+            let order = |v: __m256| _mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(v)));
+            _mm256_storeu_ps(even.as_mut_ptr().add(i), order(_mm256_shuffle_ps::<0b10_00_10_00>(a, b)));
+            _mm256_storeu_ps(odd.as_mut_ptr().add(i), order(_mm256_shuffle_ps::<0b11_01_11_01>(a, b)));
+        }
+        i += 8;
+    }
+    for c in 2 * i..n {
+        if c % 2 == 0 { even[c / 2] = row[c] } else { odd[c / 2] = row[c] }
+    }
+}
+
 /// The columns `[start, start + len)` of a row of `limit`, clipped to the row.
 fn row_window(start: isize, len: isize, limit: usize) -> (usize, usize) {
     (start.clamp(0, limit as isize) as usize, (start + len).clamp(0, limit as isize) as usize)
@@ -830,6 +924,8 @@ pub(super) mod tests {
             ("3-D stride 2", strided(case(4, 16, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, 12), [2, 2, 2]), [5, 6, 99]),
             ("2-D stride 2, odd sizes", strided(case(3, 8, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], false, 13), [1, 2, 2]), [1, 7, 37]),
             ("2-D 1x1 stride 2", strided(case(5, 8, [1, 1, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1], false, 14), [1, 2, 2]), [1, 4, 10]),
+            ("2-D stride 2, dilation 2", strided(case(3, 8, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 2], true, 17), [1, 2, 2]), [1, 9, 53]),
+            ("3-D stride 2, uneven row pads", strided(case(3, 8, [3, 3, 3], [1, 1, 0], [1, 1, 2], [1, 1, 1], false, 18), [2, 2, 2]), [3, 4, 45]),
             ("3-D stride 3x1x1", strided(case(2, 8, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 15), [3, 1, 1]), [7, 3, 20]),
         ];
         for (what, conv, input) in &cases {
