@@ -9,9 +9,10 @@
 //! kernel's tiles do: tiles in the vector lanes, 8 (AVX2: 4) output channels broadcast.
 //!
 //! Nothing large is stored: one task takes one row of tiles (two output planes by two output
-//! rows; one plane in 2-D) and up to three vectors of tiles along it, transforms its input into
-//! a scratch buffer of `ξ · c_in · tiles` values, multiplies, and transforms each output channel
-//! back straight into the output with the BatchNorm/ReLU epilogue. The weights are transformed
+//! rows; one plane in 2-D) and up to three vectors of tiles along it (two on AVX2, see `run`),
+//! transforms its input into a scratch buffer of `ξ · c_in · tiles` values, multiplies, and
+//! transforms each output channel back straight into the output with the BatchNorm/ReLU
+//! epilogue. The weights are transformed
 //! once, when the node is built.
 //!
 //! Numbers: F(2, 3)'s transforms have only 0, ±1 and ±½ entries, so the result differs from the
