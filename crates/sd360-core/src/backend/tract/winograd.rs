@@ -12,8 +12,7 @@
 //! rows; one plane in 2-D) and up to three vectors of tiles along it (two on AVX2, see `run`),
 //! transforms its input into a scratch buffer of `ξ · c_in · tiles` values, multiplies, and
 //! transforms each output channel back straight into the output with the BatchNorm/ReLU
-//! epilogue. The weights are transformed
-//! once, when the node is built.
+//! epilogue. The weights are transformed once, when the node is built.
 //!
 //! Numbers: F(2, 3)'s transforms have only 0, ±1 and ±½ entries, so the result differs from the
 //! direct kernel's by float rounding (relative 1e-6 on the network's layers, see the tests).
