@@ -243,7 +243,13 @@ impl DirectConv {
         // a row: the even columns, then the odd ones from `half`
         let half = iw.div_ceil(2);
         let (n, chan) = (taps.len(), taps.len() * 2 * half);
-        rows.resize(self.c_in * chan, 0.0);
+        // the tests fill it with NaN: a lane read past a half's columns then shows
+        if cfg!(test) {
+            rows.clear();
+            rows.resize(self.c_in * chan, f32::NAN);
+        } else {
+            rows.resize(self.c_in * chan, 0.0);
+        }
         for ci in 0..self.c_in {
             let xc = &x[ci * id * ih * iw..][..id * ih * iw];
             for (j, &(_, roff)) in taps.iter().enumerate() {
@@ -926,6 +932,8 @@ pub(super) mod tests {
             ("2-D 1x1 stride 2", strided(case(5, 8, [1, 1, 1], [0, 0, 0], [0, 0, 0], [1, 1, 1], false, 14), [1, 2, 2]), [1, 4, 10]),
             ("2-D stride 2, dilation 2", strided(case(3, 8, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 2], true, 17), [1, 2, 2]), [1, 9, 53]),
             ("3-D stride 2, uneven row pads", strided(case(3, 8, [3, 3, 3], [1, 1, 0], [1, 1, 2], [1, 1, 1], false, 18), [2, 2, 2]), [3, 4, 45]),
+            ("2-D stride 2, dilation 2, pad 1 (odd column taps)", strided(case(3, 8, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 2, 2], true, 19), [1, 2, 2]), [1, 7, 51]),
+            ("3-D stride 2, pads 2, across tiles", strided(case(4, 12, [3, 3, 3], [1, 1, 2], [1, 1, 2], [1, 1, 1], false, 20), [2, 2, 2]), [3, 4, 107]),
             ("3-D stride 3x1x1", strided(case(2, 8, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 15), [3, 1, 1]), [7, 3, 20]),
         ];
         for (what, conv, input) in &cases {
@@ -936,6 +944,22 @@ pub(super) mod tests {
             }
         }
         eprintln!("direct convolution checked on: {:?}", Isa::supported());
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn splits_a_row_into_even_and_odd_columns() {
+        if !Isa::Avx2.runs_here() {
+            return;
+        }
+        for n in 0..=40usize {
+            let row: Vec<f32> = (0..n).map(|i| i as f32).collect();
+            let (mut even, mut odd) = (vec![f32::NAN; n.div_ceil(2)], vec![f32::NAN; n / 2]);
+            unsafe { split_columns(&row, &mut even, &mut odd) };
+            let want_even: Vec<f32> = row.iter().copied().step_by(2).collect();
+            let want_odd: Vec<f32> = row.iter().copied().skip(1).step_by(2).collect();
+            assert_eq!((even, odd), (want_even, want_odd), "a row of {n}");
+        }
     }
 
     #[test]
