@@ -47,7 +47,8 @@ pub struct DirectConv {
     pub pad_begin: [usize; 3],
     pub pad_end: [usize; 3],
     pub dilation: [usize; 3],
-    /// Any along depth and height; 1 or 2 along rows (2: each vector is the even lanes of two).
+    /// Any along depth and height; 1 or 2 along rows (2: on AVX-512 each vector is the even lanes
+    /// of two, on AVX2 the row reads a copy with its columns apart, see `apart`).
     pub stride: [usize; 3],
     pub relu: bool,
     /// `[ceil(c_out / 8)][c_in][kd][kh][kw][8]`: the 8 weights one input value meets are
