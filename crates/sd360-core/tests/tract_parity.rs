@@ -56,8 +56,10 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
         if let Some(isa) = kernel {
             let note = direct.unwrap();
             assert!(note.contains(&format!("sd360's {isa} kernel")), "{notes:?}");
-            // the tiny model's 3x3(x3) convolutions of 8 or more output channels
-            assert_eq!(note.contains(" 0 of them as Winograd"), !winograd, "{note}");
+            // the tiny model's 3x3(x3) convolutions of 8 or more output channels: 33 undilated
+            // and 4 at dilation 2 (as phases; the ASPP's at 6-24 stay direct)
+            let count = if winograd { " 37 of them as Winograd" } else { " 0 of them as Winograd" };
+            assert!(note.contains(count), "{note}");
         }
         let expected = if own_kernel { "5 exact graph rewrites" } else { "4 exact graph rewrites" };
         assert!(name.contains(expected), "{name}");

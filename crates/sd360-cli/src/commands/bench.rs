@@ -218,6 +218,20 @@ fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Resul
         }
     }
     by_op.sort_by(|x, y| y.1.total_cmp(&x.1));
+    // The same per layer kind (operator and what it says of itself): where the nodes of one
+    // shape add up, which is what a kernel change attacks.
+    let mut by_layer: Vec<(&str, &str, f64, usize)> = Vec::new();
+    for n in nodes.iter().filter(|n| !n.detail.is_empty()) {
+        match by_layer.iter_mut().find(|(op, detail, _, _)| *op == n.op && *detail == n.detail) {
+            Some(e) => {
+                e.2 += n.seconds;
+                e.3 += 1;
+            }
+            None => by_layer.push((&n.op, &n.detail, n.seconds, 1)),
+        }
+    }
+    by_layer.sort_by(|x, y| y.2.total_cmp(&x.2));
+    let by_layer: Vec<Value> = by_layer.iter().take(16).map(|(op, detail, s, n)| json!({"op": op, "detail": detail, "seconds": s, "nodes": n})).collect();
     let mib = |b: u64| b as f64 / MIB;
     // Where the tensors alive at once weigh most (what bounds the peak memory), with the
     // largest single outputs: the order in which to attack the memory.
@@ -235,6 +249,7 @@ fn tract_profile(a: &BenchWorkerArgs, input: &preprocess::NetworkInput) -> Resul
         "tensor_peak": peak,
         "heap_peaks": heap_peaks,
         "largest_outputs": largest,
+        "by_layer": by_layer,
         "by_op": by_op.iter().map(|(op, s, n)| json!({"op": op, "seconds": s, "nodes": n})).collect::<Vec<_>>(),
         "slowest": nodes.iter().take(12).map(|n| json!({"op": n.op, "name": n.name, "detail": n.detail, "seconds": n.seconds})).collect::<Vec<_>>(),
     }))
@@ -252,6 +267,11 @@ fn print_profiles(report: &Value) {
         for e in p["by_op"].as_array().into_iter().flatten().take(10) {
             let s = e["seconds"].as_f64().unwrap_or(0.0);
             println!("  {:<28} {:>8.3} s {:>5.1} %  ({} nodes)", e["op"].as_str().unwrap_or(""), s, 100.0 * s / total, e["nodes"]);
+        }
+        println!("  by layer kind:");
+        for e in p["by_layer"].as_array().into_iter().flatten().take(10) {
+            let s = e["seconds"].as_f64().unwrap_or(0.0);
+            println!("    {:<24} {:>8.3} s {:>5.1} %  {} x {}", e["op"].as_str().unwrap_or(""), s, 100.0 * s / total, e["nodes"], e["detail"].as_str().unwrap_or(""));
         }
         println!("  slowest nodes:");
         for e in p["slowest"].as_array().into_iter().flatten().take(6) {

@@ -269,6 +269,7 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
             ensure!(Winograd::fits(wdims[0], kernel, p0, p1, [dilation[0], dilation[1], dilation[2]], s), "{OP_TYPE} {}: Winograd for a convolution it does not compute", nd.name);
             let precision: Precision = nd.get_attr_opt::<&str>("precision")?.unwrap_or("fp32").parse().map_err(|m: String| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
             let conv = Winograd::new(nd.get_attr_slice::<f32>("weight")?, wdims[0], wdims[1], kernel[0] == 3, bias, scale, shift, relu)
+                .and_then(|c| c.dilated(dilation[1]))
                 .and_then(|c| c.with_isa(isa))
                 .and_then(|c| c.with_precision(precision))
                 .map_err(|m| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
@@ -446,7 +447,10 @@ impl Op for DirectConvOp {
         Ok(vec![match &*self.kernel {
             Kernel::Conv(c) => format!("{}->{} kernel {:?} stride {:?} dilation {:?} relu {}", c.c_in, c.c_out, c.kernel, c.stride, c.dilation, c.relu),
             Kernel::Deconv(d) => format!("{}->{} transposed, stride 2, output padding {:?}", d.c_in, d.c_out, d.output_padding),
-            Kernel::Winograd(c) => format!("{}->{} kernel {} Winograd F(2, 3), {} products, relu {}", c.c_in, c.c_out, if c.three_d { "3x3x3" } else { "3x3" }, c.precision(), c.relu),
+            Kernel::Winograd(c) => {
+                let phases = if c.dilation > 1 { format!(", dilation {0} as {0}x{0} phases", c.dilation) } else { String::new() };
+                format!("{}->{} kernel {} Winograd F(2, 3){phases}, {} products, relu {}", c.c_in, c.c_out, if c.three_d { "3x3x3" } else { "3x3" }, c.precision(), c.relu)
+            }
         }])
     }
 

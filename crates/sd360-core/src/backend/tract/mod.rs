@@ -7,6 +7,7 @@ mod direct_regression;
 mod graph;
 pub mod isa;
 mod patterns;
+mod phases;
 pub mod rewrite;
 mod schedule;
 mod winograd;

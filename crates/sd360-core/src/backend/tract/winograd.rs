@@ -1,5 +1,6 @@
-//! Winograd F(2x2x2, 3x3x3) and F(2x2, 3x3) for the stride-1, pad-1, undilated 3x3(x3)
-//! convolutions, the bulk of the network's multiply-adds (issue 19).
+//! Winograd F(2x2x2, 3x3x3) and F(2x2, 3x3) for the stride-1 3x3(x3) convolutions with "same"
+//! pads, the bulk of the network's multiply-adds (issue 19); those dilated along rows and
+//! columns run on each phase of the input ([`super::phases`]).
 //!
 //! Per axis, F(2, 3) computes two outputs of a 3-tap filter from four inputs with four products
 //! instead of six: `y = Aᵀ [(G g) ⊙ (Bᵀ d)]`. Nested over three axes, a 2x2x2 block of outputs
@@ -24,7 +25,14 @@ use std::cell::RefCell;
 
 use super::direct_conv_kernel::{lane_range, prefetch_columns, SharedOut, CO_BLOCK};
 use super::isa::Isa;
+use super::phases;
 use super::precision::{self, Precision};
+
+/// The largest dilation that runs as phases. On Zen 1 (AVX2, 2 threads) the network's
+/// 128-to-128 layers at dilation 2 took half the direct kernel's time as 2x2 phases of 64x136;
+/// the ASPP's 160-to-32 layers at dilation 6 took as long as on the direct kernel, at 24 (phases
+/// of 6x12, narrower than a vector of tiles) 1.8x as long.
+pub const MAX_DILATION: usize = 2;
 
 /// Tile vectors one task computes at most (3 x 16 tiles: 96 output columns on AVX-512).
 const MAX_VECTORS: usize = 3;
@@ -38,6 +46,9 @@ pub struct Winograd {
     /// 3-D (3x3x3 kernel) or 2-D (a 1x3x3 kernel, depth 1 untouched).
     pub three_d: bool,
     pub relu: bool,
+    /// Along rows and columns (pads the same): above 1, the convolution runs on each phase of the
+    /// input ([`super::phases`]).
+    pub dilation: usize,
     /// `[ceil(c_out / 8)][ξ][c_in][8]` (zeros past `c_out`).
     u: Vec<f32>,
     /// With bf16 products: `u` as bf16 pairs of input channels, `[block][ξ][ceil(c_in / 2)][8]`
@@ -54,13 +65,26 @@ pub struct Winograd {
 const G: [[f32; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
 
 impl Winograd {
-    /// Whether a convolution of these parameters is one this kernel computes: stride 1,
-    /// dilation 1, kernel 3x3x3 (pads 1) or 1x3x3 (pads 0, 1, 1), at least 8 output channels (the
-    /// 1-channel classifier ends stay on the direct kernel, whose blocks they fill better).
+    /// Whether a convolution of these parameters is one this kernel computes, and faster than the
+    /// direct kernel: stride 1, kernel 3x3x3 or 1x3x3 with "same" pads, undilated in depth,
+    /// dilated alike along rows and columns by at most [`MAX_DILATION`], at least 8 output
+    /// channels (the 1-channel classifier ends stay on the direct kernel, whose blocks they fill
+    /// better).
     pub fn fits(c_out: usize, kernel: [usize; 3], pad_begin: [usize; 3], pad_end: [usize; 3], dilation: [usize; 3], stride: [usize; 3]) -> bool {
-        let shape = (kernel == [3, 3, 3] && pad_begin == [1, 1, 1] && pad_end == [1, 1, 1])
-            || (kernel == [1, 3, 3] && pad_begin == [0, 1, 1] && pad_end == [0, 1, 1]);
-        shape && dilation == [1, 1, 1] && stride == [1, 1, 1] && c_out >= CO_BLOCK
+        let [dz, dy, dx] = dilation;
+        let plane = if kernel[0] == 3 { 1 } else { 0 };
+        let pads = [plane, dy, dy];
+        let shape = (kernel == [3, 3, 3] || kernel == [1, 3, 3]) && pad_begin == pads && pad_end == pads;
+        shape && dz == 1 && dy == dx && (1..=MAX_DILATION).contains(&dy) && stride == [1, 1, 1] && c_out >= CO_BLOCK
+    }
+
+    /// The same convolution dilated by `dilation` along rows and columns.
+    pub fn dilated(mut self, dilation: usize) -> Result<Self, String> {
+        if dilation == 0 {
+            return Err("dilation 0".into());
+        }
+        self.dilation = dilation;
+        Ok(self)
     }
 
     /// `weight` is `[c_out][c_in][kd][3][3]` (ONNX order, kd 3 or 1); the rest as
@@ -74,7 +98,7 @@ impl Winograd {
         if [&bias, &scale, &shift].iter().any(|v| v.len() != c_out) {
             return Err(format!("bias/scale/shift need {c_out} values"));
         }
-        let mut conv = Self { c_in, c_out, three_d, relu, u: Vec::new(), u_pairs: Vec::new(), bias, scale, shift, isa: Isa::detect(), precision: Precision::Fp32 };
+        let mut conv = Self { c_in, c_out, three_d, relu, dilation: 1, u: Vec::new(), u_pairs: Vec::new(), bias, scale, shift, isa: Isa::detect(), precision: Precision::Fp32 };
         let (nz, xis) = (conv.tile_planes(), conv.transform_positions());
         let gz = |a: usize, k: usize| if three_d { G[a][k] } else { 1.0 };
         let mut u = vec![0.0f32; c_out.div_ceil(CO_BLOCK) * xis * c_in * CO_BLOCK];
@@ -189,6 +213,13 @@ impl Winograd {
         if n == 0 || x.len() != self.c_in * n || y.len() != self.c_out * n {
             return Err(format!("buffers of {} and {} values for {input:?}", x.len(), y.len()));
         }
+        match self.dilation {
+            1 => self.run_undilated(x, input, y, pool),
+            k => phases::run_phases(k, self.c_in, self.c_out, x, input, y, pool, |x, phase, y| self.run_undilated(x, phase, y, pool)),
+        }
+    }
+
+    fn run_undilated(&self, x: &[f32], input: [usize; 3], y: &mut [f32], pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
         // AVX2 holds 2 vectors of tiles by 4 channels: with 3 (12 accumulators, 3 inputs and a
         // weight: all 16 registers) the compiler spilled accumulators to the stack in the product
         // loop and a 32-to-32 3x3x3 layer took 2.3x as long as with 2 (Zen 1)
@@ -970,21 +1001,26 @@ mod tests {
     /// every instruction set this CPU runs in `precision` (bf16: where it runs).
     #[allow(clippy::type_complexity)]
     fn outputs(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, precision: Precision) -> (Vec<f32>, Vec<(Isa, Vec<f32>)>) {
+        outputs_dilated(c_in, c_out, three_d, input, relu, seed, precision, 1)
+    }
+
+    #[allow(clippy::type_complexity, clippy::too_many_arguments)]
+    fn outputs_dilated(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, precision: Precision, k: usize) -> (Vec<f32>, Vec<(Isa, Vec<f32>)>) {
         let kernel = if three_d { [3, 3, 3] } else { [1, 3, 3] };
-        let pad = if three_d { [1, 1, 1] } else { [0, 1, 1] };
+        let pad = [if three_d { 1 } else { 0 }, k, k];
         let taps: usize = kernel.iter().product();
         let weight = values(c_out * c_in * taps, seed);
         let bias = values(c_out, seed + 1);
         let scale: Vec<f32> = values(c_out, seed + 2).iter().map(|v| v + 1.5).collect();
         let shift = values(c_out, seed + 3);
         let x = values(c_in * input.iter().product::<usize>(), seed + 4);
-        let direct = DirectConv::new(&weight, c_out, c_in, kernel, pad, pad, [1; 3], bias.clone(), scale.clone(), shift.clone(), relu)
+        let direct = DirectConv::new(&weight, c_out, c_in, kernel, pad, pad, [1, k, k], bias.clone(), scale.clone(), shift.clone(), relu)
             .unwrap()
             .with_isa(Isa::Portable)
             .unwrap();
         let mut want = vec![0.0; c_out * input.iter().product::<usize>()];
         direct.run(&x, input, &mut want, None).unwrap();
-        let wino = Winograd::new(&weight, c_out, c_in, three_d, bias, scale, shift, relu).unwrap();
+        let wino = Winograd::new(&weight, c_out, c_in, three_d, bias, scale, shift, relu).unwrap().dilated(k).unwrap();
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
         let got = Isa::supported()
             .into_iter()
@@ -1032,6 +1068,27 @@ mod tests {
         }
     }
 
+    /// Dilated along rows and columns (the network's 2-D layers at dilation 2; larger dilations,
+    /// which `fits` leaves to the direct kernel, are computed as well), as phases: extents that
+    /// are and are not multiples of the dilation, and below it.
+    #[test]
+    fn dilated_matches_the_direct_convolution() {
+        let cases = [
+            ("2-D 128->128 dilation 2", 128, 128, false, [1, 12, 38], 2),
+            ("2-D odd dilation 2", 7, 20, false, [1, 9, 45], 2),
+            ("2-D dilation 6", 5, 8, false, [1, 13, 50], 6),
+            ("2-D dilation 24, rows below it", 3, 8, false, [1, 10, 61], 24),
+            ("3-D dilation 3", 4, 12, true, [3, 8, 29], 3),
+        ];
+        for (what, c_in, c_out, three_d, input, k) in cases {
+            let (want, got) = outputs_dilated(c_in, c_out, three_d, input, true, 23, Precision::Fp32, k);
+            for (isa, got) in got {
+                let e = worst(&want, &got);
+                assert!(e < 2e-6 * (c_in as f32).sqrt() * 4.0, "{what}: relative error {e} ({isa})");
+            }
+        }
+    }
+
     /// bf16 products: the emulation (portable loops) rounds as bf16 does (off the fp32 result by
     /// about bf16's 2^-8, and no more), and the vector kernel computes what it emulates.
     #[test]
@@ -1061,7 +1118,12 @@ mod tests {
         assert!(Winograd::fits(8, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1; 3], [1; 3]));
         assert!(!Winograd::fits(1, [3, 3, 3], [1; 3], [1; 3], [1; 3], [1; 3]), "1-channel heads stay direct");
         assert!(!Winograd::fits(32, [3, 3, 3], [1; 3], [1; 3], [1; 3], [2, 2, 2]), "stride 2");
-        assert!(!Winograd::fits(32, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 2], [1; 3]), "dilation");
+        assert!(Winograd::fits(32, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 2], [1; 3]), "dilated, as phases");
+        assert!(Winograd::fits(32, [3, 3, 3], [1, 2, 2], [1, 2, 2], [1, 2, 2], [1; 3]), "dilated in-plane, 3-D");
+        assert!(!Winograd::fits(32, [1, 3, 3], [0, 6, 6], [0, 6, 6], [1, 6, 6], [1; 3]), "phases too small to gain");
+        assert!(!Winograd::fits(32, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 2, 2], [1; 3]), "dilated without its pads");
+        assert!(!Winograd::fits(32, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 1], [1; 3]), "dilated along rows only");
+        assert!(!Winograd::fits(32, [3, 3, 3], [2, 2, 2], [2, 2, 2], [2, 2, 2], [1; 3]), "dilated in depth");
         assert!(!Winograd::fits(32, [1, 1, 1], [0; 3], [0; 3], [1; 3], [1; 3]), "1x1");
         assert!(Winograd::new(&[0.0; 10], 8, 1, true, vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap_err().contains("weights"));
     }
