@@ -924,24 +924,31 @@ impl Simd for Avx2 {
     unsafe fn max(self, o: Self) -> Self {
         Avx2(_mm256_max_ps(self.0, o.0))
     }
-    type Window = [[(__m256i, bool); 2]; 4];
+    /// The masks of the 16 columns from `start` and of the 16 from `start + 2`.
+    type Window = [[(__m256i, bool); 2]; 2];
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn window(start: isize, limit: usize) -> Self::Window {
-        std::array::from_fn(|j| unsafe { Self::cols(start + j as isize, limit) })
+        unsafe { [Self::cols(start, limit), Self::cols(start + 2, limit)] }
     }
+    /// The lanes hold tiles 0 1 4 5 2 3 6 7 of the vector's eight, not 0-7: splitting 16 columns
+    /// into even and odd ones takes one shuffle per vector that way (in order: two), and
+    /// `store_pair` puts that order back for free. Shifts 0 and 1 come from the same two loads,
+    /// 2 and 3 from two more (each shift on its own took two loads and two shuffles).
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn load_shifts(row: *const f32, start: isize, window: Self::Window) -> [Self; 4] {
-        std::array::from_fn(|j| unsafe { Self::load_even(row, start + j as isize, window[j]) })
+        let [d0, d1] = unsafe { Self::load_split(row, start, window[0]) };
+        let [d2, d3] = unsafe { Self::load_split(row, start + 2, window[1]) };
+        [d0, d1, d2, d3]
     }
     #[inline]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn store_pair(row: *mut f32, start: usize, cols: [(__m256i, bool); 2], even: Self, odd: Self) {
-        let lo = _mm256_unpacklo_ps(even.0, odd.0); // e0 o0 e1 o1 | e4 o4 e5 o5
-        let hi = _mm256_unpackhi_ps(even.0, odd.0); // e2 o2 e3 o3 | e6 o6 e7 o7
-        let first = _mm256_permute2f128_ps::<0x20>(lo, hi);
-        let second = _mm256_permute2f128_ps::<0x31>(lo, hi);
+        // lanes in tile order 0 1 4 5 | 2 3 6 7 (see `load_shifts`): interleaving the low and the
+        // high halves gives columns 0-7 and 8-15 in order
+        let first = _mm256_unpacklo_ps(even.0, odd.0);
+        let second = _mm256_unpackhi_ps(even.0, odd.0);
         let p = row.wrapping_add(start);
         for (k, v) in [first, second].into_iter().enumerate() {
             let (m, full) = cols[k];
@@ -978,16 +985,18 @@ impl Simd for Avx2 {
 
 #[cfg(target_arch = "x86_64")]
 impl Avx2 {
-    /// Lanes `l` hold `row[start + 2 l]`, zero where that column is outside the row.
+    /// The even and the odd ones of the 16 columns from `start` (zero outside the row), lanes in
+    /// tile order 0 1 4 5 2 3 6 7: `[row[start + 2 t], row[start + 2 t + 1]]` in tile t's lane.
     #[inline]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn load_even(row: *const f32, start: isize, cols: [(__m256i, bool); 2]) -> Self {
+    unsafe fn load_split(row: *const f32, start: isize, cols: [(__m256i, bool); 2]) -> [Self; 2] {
         let p = row.wrapping_offset(start);
         let ld = |at: *const f32, (m, full): (__m256i, bool)| unsafe { if full { _mm256_loadu_ps(at) } else { _mm256_maskload_ps(at, m) } };
         let (lo, hi) = (ld(p, cols[0]), ld(p.wrapping_add(8), cols[1]));
-        // lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6, then the 64-bit pairs in order
-        let s = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
-        Avx2(_mm256_castpd_ps(_mm256_permute4x64_pd::<0b11_01_10_00>(_mm256_castps_pd(s))))
+        // lo0 lo2 hi0 hi2 | lo4 lo6 hi4 hi6: columns 0 2 8 10 | 4 6 12 14, tiles 0 1 4 5 | 2 3 6 7
+        let even = _mm256_shuffle_ps::<0b10_00_10_00>(lo, hi);
+        let odd = _mm256_shuffle_ps::<0b11_01_11_01>(lo, hi);
+        [Avx2(even), Avx2(odd)]
     }
 }
 
