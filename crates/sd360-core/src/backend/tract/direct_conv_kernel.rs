@@ -35,6 +35,8 @@ const CO_AVX2: usize = CO_BLOCK / 2;
 
 use super::isa::Isa;
 
+mod single_channel;
+
 /// A convolution with its weights repacked for the kernel, and the per-channel epilogue
 /// `relu?((acc + bias) * scale + shift)` (bias from the convolution, scale and shift from a
 /// BatchNormalization folded into it; 0, 1 and 0 when there is none).
@@ -180,11 +182,20 @@ impl DirectConv {
             return Err(format!("output steps {:?} (1 or 2 along rows)", place.step));
         }
         let dims = Dims { input, output, place };
-        let rows = output[0] * output[1];
         let out = SharedOut(y.as_mut_ptr());
-        // SAFETY: each task writes the cells of its own output row only (all channels of one
-        // (d, h)), so no two tasks write the same element, and `y` outlives the scope.
-        let row = |r: usize| unsafe { self.row(x, dims, r / output[1], r % output[1], out.get()) };
+        // one output channel: groups of rows (see `single_channel`)
+        let groups = if self.row_groups() { output[1].div_ceil(single_channel::ROWS) } else { 0 };
+        let rows = if groups > 0 { output[0] * groups } else { output[0] * output[1] };
+        // SAFETY: each task writes the cells of its own output rows only (all channels of one
+        // (d, h), or of a group of them), so no two tasks write the same element, and `y`
+        // outlives the scope.
+        let row = |r: usize| unsafe {
+            if groups > 0 {
+                self.row_group(x, dims, r / groups, (r % groups) * single_channel::ROWS, out.get())
+            } else {
+                self.row(x, dims, r / output[1], r % output[1], out.get())
+            }
+        };
         match pool {
             Some(pool) if pool.current_num_threads() > 1 => {
                 use rayon::prelude::*;
@@ -193,6 +204,17 @@ impl DirectConv {
             _ => (0..rows).for_each(row),
         }
         Ok(())
+    }
+
+    /// Output rows `oh0 ..` of plane `od` as one group ([`Self::row_groups`]).
+    unsafe fn row_group(&self, x: &[f32], dims: Dims, od: usize, oh0: usize, y: *mut f32) {
+        // SAFETY: `row_groups` holds only on AVX2, which `with_isa` checked the CPU runs
+        #[cfg(target_arch = "x86_64")]
+        unsafe {
+            self.rows3_avx2(x.as_ptr(), dims, od, oh0, y)
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        unreachable!("row groups run on AVX2 only")
     }
 
     /// One output row (all channels) at depth `od`, height `oh`.
@@ -936,6 +958,13 @@ pub(super) mod tests {
             ("2-D stride 2, dilation 2, pad 1 (odd column taps)", strided(case(3, 8, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 2, 2], true, 19), [1, 2, 2]), [1, 7, 51]),
             ("3-D stride 2, pads 2, across tiles", strided(case(4, 12, [3, 3, 3], [1, 1, 2], [1, 1, 2], [1, 1, 1], false, 20), [2, 2, 2]), [3, 4, 107]),
             ("3-D stride 3x1x1", strided(case(2, 8, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], false, 15), [3, 1, 1]), [7, 3, 20]),
+            // one output channel in groups of 3 rows (AVX2): a last group of 1 or 2 rows, input
+            // rows off either edge, one row in all
+            ("3-D, 1 output channel, groups and a rest, across tiles", case(6, 1, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, 21), [4, 8, 53]),
+            ("2-D, 1 output channel, uneven row pads", case(3, 1, [1, 3, 3], [0, 2, 1], [0, 0, 1], [1, 1, 1], false, 22), [1, 7, 30]),
+            ("3-D, 1 output channel, dilated in depth and along rows", case(2, 1, [3, 3, 3], [2, 1, 2], [2, 1, 2], [2, 1, 2], false, 23), [5, 5, 41]),
+            ("2-D, 1 output channel, 3x5 kernel, one row", case(3, 1, [1, 3, 5], [0, 1, 2], [0, 1, 2], [1, 1, 1], true, 24), [1, 1, 26]),
+            ("3-D, 1 output channel, stride 2 in depth", strided(case(2, 1, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, 25), [2, 1, 1]), [5, 5, 30]),
         ];
         for (what, conv, input) in &cases {
             for isa in Isa::supported() {
@@ -967,13 +996,15 @@ pub(super) mod tests {
     fn places_its_output_on_every_other_cell() {
         // a transposed convolution's parity part: step 2, offset 0 or 1, the last cells past the
         // destination dropped (odd extents), the cells in between left alone
-        let conv = case(5, 9, [2, 1, 2], [0, 0, 0], [1, 0, 1], [1, 1, 1], true, 10);
-        let input = [3, 4, 21];
-        for (offset, dims) in [([1, 0, 1], [6, 7, 42]), ([0, 1, 0], [5, 8, 41]), ([0, 0, 0], [6, 8, 42])] {
-            let place = Place { dims, offset, step: [2, 2, 2] };
-            for isa in Isa::supported() {
-                let e = worst_error(&conv, input, 11, isa, Some(place));
-                assert!(e < 1e-5, "{place:?}: relative error {e} ({isa})");
+        // (and one output channel in groups of rows, which no transposed convolution has)
+        for conv in [case(5, 9, [2, 1, 2], [0, 0, 0], [1, 0, 1], [1, 1, 1], true, 10), case(5, 1, [2, 3, 2], [0, 1, 0], [1, 1, 1], [1, 1, 1], true, 26)] {
+            let input = [3, 4, 21];
+            for (offset, dims) in [([1, 0, 1], [6, 7, 42]), ([0, 1, 0], [5, 8, 41]), ([0, 0, 0], [6, 8, 42])] {
+                let place = Place { dims, offset, step: [2, 2, 2] };
+                for isa in Isa::supported() {
+                    let e = worst_error(&conv, input, 11, isa, Some(place));
+                    assert!(e < 1e-5, "{place:?}: relative error {e} ({isa})");
+                }
             }
         }
     }
