@@ -184,16 +184,15 @@ impl DirectConv {
         let dims = Dims { input, output, place };
         let out = SharedOut(y.as_mut_ptr());
         // one output channel: groups of rows (see `single_channel`)
-        let groups = if self.row_groups() { output[1].div_ceil(single_channel::ROWS) } else { 0 };
-        let rows = if groups > 0 { output[0] * groups } else { output[0] * output[1] };
+        let groups = self.row_groups().then(|| output[1].div_ceil(single_channel::ROWS));
+        let rows = output[0] * groups.unwrap_or(output[1]);
         // SAFETY: each task writes the cells of its own output rows only (all channels of one
         // (d, h), or of a group of them), so no two tasks write the same element, and `y`
         // outlives the scope.
         let row = |r: usize| unsafe {
-            if groups > 0 {
-                self.row_group(x, dims, r / groups, (r % groups) * single_channel::ROWS, out.get())
-            } else {
-                self.row(x, dims, r / output[1], r % output[1], out.get())
+            match groups {
+                Some(g) => self.row_group(x, dims, r / g, (r % g) * single_channel::ROWS, out.get()),
+                None => self.row(x, dims, r / output[1], r % output[1], out.get()),
             }
         };
         match pool {
@@ -220,6 +219,12 @@ impl DirectConv {
     /// One output row (all channels) at depth `od`, height `oh`.
     unsafe fn row(&self, x: &[f32], dims: Dims, od: usize, oh: usize, y: *mut f32) {
         let Some(dest) = dims.dest_row(od, oh) else { return };
+        unsafe { self.row_to(x, dims, od, oh, y.wrapping_add(dest)) }
+    }
+
+    /// Output row (`od`, `oh`) into `y`, which points at the row's first cell in channel 0 of a
+    /// destination laid out as `dims.place` says (channels `dims.channel_out()` apart).
+    unsafe fn row_to(&self, x: &[f32], dims: Dims, od: usize, oh: usize, y: *mut f32) {
         // (kernel plane tap kz * kh + ky, offset of its input row in a channel): taps that fall
         // outside the volume in depth or height add zeros and are skipped
         let mut taps = [(0usize, 0usize); MAX_PLANE_TAPS];
@@ -234,7 +239,6 @@ impl DirectConv {
             }
         }
         let taps = &taps[..n];
-        let y = y.wrapping_add(dest);
         // SAFETY: `with_isa` checked that the CPU runs `self.isa`
         #[cfg(target_arch = "x86_64")]
         match (self.isa, self.stride[2]) {
@@ -596,8 +600,8 @@ impl DirectConv {
 
 /// A stride-2, 3x3x3, pad-1 transposed convolution as eight convolutions, one per parity of the
 /// output coordinates (1 tap on an even, 2 on an odd position per axis: out[2m] = x[m]·w1,
-/// out[2m+1] = x[m]·w2 + x[m+1]·w0), each writing its cells of the result in place: no
-/// multiplications by inserted zeros, no padded copy, no interleaving pass.
+/// out[2m+1] = x[m]·w2 + x[m+1]·w0), the two column parities of each output row interleaved as
+/// the row is written: no multiplications by inserted zeros, no padded copy.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DirectDeconv {
     pub c_in: usize,
@@ -649,13 +653,73 @@ impl DirectDeconv {
     }
 
     /// `x` is `[c_in][input]`, `y` is `[c_out][output_dims(input)]`; every cell is written.
+    ///
+    /// The two column parities of one (depth, row) parity run together, row by row: each row's
+    /// even and odd cells go to a row buffer first and then out interleaved, so every output row
+    /// is written once, in order. Written in place by each part (every other cell), each cache
+    /// line of the output was fetched twice, and AVX2 stored every cell on its own.
     pub fn run(&self, x: &[f32], input: [usize; 3], y: &mut [f32], pool: Option<&rayon::ThreadPool>) -> Result<(), String> {
         let dims = self.output_dims(input).ok_or_else(|| format!("empty input {input:?}"))?;
-        for (parity, part) in self.parts.iter().enumerate() {
-            let offset = [parity >> 2, (parity >> 1) & 1, parity & 1];
-            part.run_placed(x, input, y, Place { dims, offset, step: [2; 3] }, pool)?;
+        if x.len() != self.c_in * input.iter().product::<usize>() || y.len() != self.c_out * dims.iter().product::<usize>() {
+            return Err(format!("buffers of {} and {} values for {input:?} -> {dims:?}", x.len(), y.len()));
+        }
+        let [d, h, w] = dims;
+        for pair in 0..4 {
+            let (pd, ph) = (pair >> 1, pair & 1);
+            let (even, odd) = (&self.parts[2 * pair], &self.parts[2 * pair + 1]);
+            // both parts have the same extents: 1 or 2 taps along depth and height, and as many
+            // output columns as the input has (2 taps along rows with a pad at the end)
+            let own = even.output_dims(input).ok_or_else(|| format!("input {input:?}"))?;
+            debug_assert_eq!(Some(own), odd.output_dims(input));
+            let rows: Vec<(usize, usize)> = (0..own[0]).flat_map(|od| (0..own[1]).map(move |oh| (od, oh))).filter(|&(od, oh)| 2 * od + pd < d && 2 * oh + ph < h).collect();
+            // a row buffer: the even part's row of every channel, then the odd part's
+            let staged = Dims { input, output: own, place: Place { dims: [1, 1, own[2]], offset: [0; 3], step: [1; 3] } };
+            let out = SharedOut(y.as_mut_ptr());
+            let row = |&(od, oh): &(usize, usize)| {
+                STAGED.with(|buffer| {
+                    let mut buffer = buffer.borrow_mut();
+                    buffer.resize(2 * self.c_out * own[2], 0.0);
+                    let (a, b) = buffer.split_at_mut(self.c_out * own[2]);
+                    // SAFETY: the buffers hold `c_out` rows of `own[2]` cells each, as `staged`
+                    // says; `with_isa` checked the CPU runs the parts' instruction set
+                    unsafe {
+                        even.row_to(x, staged, od, oh, a.as_mut_ptr());
+                        odd.row_to(x, staged, od, oh, b.as_mut_ptr());
+                    }
+                    let start = ((2 * od + pd) * h + 2 * oh + ph) * w;
+                    for (co, (a, b)) in a.chunks_exact(own[2]).zip(b.chunks_exact(own[2])).enumerate() {
+                        // SAFETY: each task writes its own output row (of every channel), inside `y`
+                        let dest = unsafe { std::slice::from_raw_parts_mut(out.get().add(co * d * h * w + start), w) };
+                        interleave(a, b, dest);
+                    }
+                })
+            };
+            match pool {
+                Some(pool) if pool.current_num_threads() > 1 => {
+                    use rayon::prelude::*;
+                    pool.install(|| rows.par_iter().for_each(row));
+                }
+                _ => rows.iter().for_each(row),
+            }
         }
         Ok(())
+    }
+}
+
+thread_local! {
+    /// [`DirectDeconv::run`]'s row buffers, kept per thread between rows and runs.
+    static STAGED: std::cell::RefCell<Vec<f32>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// `dest[2 m] = even[m]`, `dest[2 m + 1] = odd[m]`, as far as `dest` goes.
+fn interleave(even: &[f32], odd: &[f32], dest: &mut [f32]) {
+    let pairs = dest.len() / 2;
+    for ((cell, &e), &o) in dest.chunks_exact_mut(2).zip(&even[..pairs]).zip(&odd[..pairs]) {
+        cell[0] = e;
+        cell[1] = o;
+    }
+    if dest.len() % 2 == 1 {
+        dest[2 * pairs] = even[pairs];
     }
 }
 
@@ -1033,9 +1097,10 @@ pub(super) mod tests {
 
     #[test]
     fn transposed_convolution_matches_the_textbook_one() {
-        let (c_in, c_out) = (6, 8);
-        let w = values(c_in * c_out * 27, 20);
-        for (input, output_padding) in [([3, 4, 21], [1, 1, 1]), ([2, 5, 17], [0, 1, 0])] {
+        // rows narrower than a tile, odd and even output extents, rows across tiles with a
+        // partial channel block
+        for (c_in, c_out, input, output_padding) in [(6, 8, [3, 4, 21], [1, 1, 1]), (6, 8, [2, 5, 17], [0, 1, 0]), (3, 12, [2, 3, 53], [0, 0, 1]), (4, 5, [3, 2, 40], [1, 0, 0])] {
+            let w = values(c_in * c_out * 27, 20);
             let x = values(c_in * input.iter().product::<usize>(), 21);
             let deconv = DirectDeconv::new(&w, c_in, c_out, output_padding, vec![0.0; c_out], vec![1.0; c_out], vec![0.0; c_out], false).unwrap();
             let out = deconv.output_dims(input).unwrap();
