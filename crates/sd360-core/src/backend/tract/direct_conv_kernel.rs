@@ -563,37 +563,49 @@ impl DirectConv {
                     }
                     for c in 0..CO_AVX2.min(channels - pass * CO_AVX2) {
                         let co = block * CO_BLOCK + pass * CO_AVX2 + c;
-                        let (b, s, t) = (_mm256_set1_ps(self.bias[co]), _mm256_set1_ps(self.scale[co]), _mm256_set1_ps(self.shift[co]));
                         let out = y.wrapping_add(co * chan_out);
                         for v in 0..3 {
                             let first = w0 + 8 * v;
                             if first >= stored {
                                 break;
                             }
-                            let n = (stored - first).min(8);
                             let sum = _mm256_loadu_ps(tile.as_ptr().add((c * 3 + v) * 8));
-                            let mut r = _mm256_fmadd_ps(_mm256_add_ps(sum, b), s, t);
-                            if self.relu {
-                                r = _mm256_max_ps(r, _mm256_setzero_ps());
-                            }
-                            let at = out.add(first * step);
-                            if step == 1 && n == 8 {
-                                _mm256_storeu_ps(at, r);
-                            } else if step == 1 {
-                                _mm256_maskstore_ps(at, lane_mask_avx2(0, n), r);
-                            } else {
-                                // no scatter in AVX2
-                                let mut lanes = [0.0f32; 8];
-                                _mm256_storeu_ps(lanes.as_mut_ptr(), r);
-                                for (i, &value) in lanes.iter().enumerate().take(n) {
-                                    *at.add(i * step) = value;
-                                }
-                            }
+                            self.store_avx2(co, sum, out.add(first * step), (stored - first).min(8), step);
                         }
                     }
                 }
             }
             w0 += TILE_AVX2;
+        }
+    }
+}
+
+impl DirectConv {
+    /// `relu?((sum + bias) * scale + shift)` of channel `co` into the first `n` of its 8 lanes'
+    /// cells from `at`, `step` apart.
+    #[cfg(target_arch = "x86_64")]
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn store_avx2(&self, co: usize, sum: std::arch::x86_64::__m256, at: *mut f32, n: usize, step: usize) {
+        use std::arch::x86_64::*;
+        let (b, s, t) = (_mm256_set1_ps(self.bias[co]), _mm256_set1_ps(self.scale[co]), _mm256_set1_ps(self.shift[co]));
+        let mut r = _mm256_fmadd_ps(_mm256_add_ps(sum, b), s, t);
+        if self.relu {
+            r = _mm256_max_ps(r, _mm256_setzero_ps());
+        }
+        unsafe {
+            if step == 1 && n == 8 {
+                _mm256_storeu_ps(at, r);
+            } else if step == 1 {
+                _mm256_maskstore_ps(at, lane_mask_avx2(0, n), r);
+            } else {
+                // no scatter in AVX2
+                let mut lanes = [0.0f32; 8];
+                _mm256_storeu_ps(lanes.as_mut_ptr(), r);
+                for (i, &value) in lanes.iter().enumerate().take(n) {
+                    *at.add(i * step) = value;
+                }
+            }
         }
     }
 }

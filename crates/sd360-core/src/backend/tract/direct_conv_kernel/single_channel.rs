@@ -90,7 +90,6 @@ impl DirectConv {
                     }
                 }
             }
-            let (b, s, t) = (_mm256_set1_ps(self.bias[0]), _mm256_set1_ps(self.scale[0]), _mm256_set1_ps(self.shift[0]));
             for (j, sums) in acc.iter().enumerate().take(rows) {
                 let Some(dest) = dims.dest_row(od, oh0 + j) else { continue };
                 for (v, &sum) in sums.iter().enumerate() {
@@ -98,23 +97,7 @@ impl DirectConv {
                     if first >= stored {
                         break;
                     }
-                    let n = (stored - first).min(8);
-                    let mut r = _mm256_fmadd_ps(_mm256_add_ps(sum, b), s, t);
-                    if self.relu {
-                        r = _mm256_max_ps(r, _mm256_setzero_ps());
-                    }
-                    let at = y.wrapping_add(dest + first * step);
-                    if step == 1 && n == 8 {
-                        _mm256_storeu_ps(at, r);
-                    } else if step == 1 {
-                        _mm256_maskstore_ps(at, lane_mask_avx2(0, n), r);
-                    } else {
-                        let mut lanes = [0.0f32; 8];
-                        _mm256_storeu_ps(lanes.as_mut_ptr(), r);
-                        for (i, &value) in lanes.iter().enumerate().take(n) {
-                            *at.add(i * step) = value;
-                        }
-                    }
+                    self.store_avx2(0, sum, y.wrapping_add(dest + first * step), (stored - first).min(8), step);
                 }
             }
             w0 += TILE_AVX2;
