@@ -10,7 +10,7 @@
 //!   kernel runs; elsewhere tract's convolution is faster than the portable loops.
 //! - **Transposed convolutions** ([`direct_deconvs`]): a stride-2, 3x3x3, pad-1 `ConvTranspose`
 //!   (and its BatchNormalization/ReLU) becomes one `Sd360DirectDeconv` node: eight parity
-//!   convolutions writing their cells of the output in place.
+//!   convolutions, the two column parities of each output row interleaved as it is written.
 //! - **The op** ([`register`]): tract-onnx builds the node into [`DirectConvOp`], a tract op
 //!   whose rows run on the plan's thread pool.
 
@@ -154,8 +154,9 @@ fn fuse(g: &pb::GraphProto, i: usize, winograd: bool, precision: Precision) -> O
         attr_float("weight", &weight),
         attr_float("bias", &bias),
     ];
-    // The cost model: F(2, 3) needs 8/27 (2-D 4/9) of the products wherever it applies; only the
-    // 1-channel heads, which fill a fraction of the product's channel block, stay direct.
+    // The cost model: F(2, 3) needs 8/27 (2-D 4/9) of the products wherever it applies; the
+    // 1-channel heads, which fill a fraction of the product's channel block, and dilations above
+    // `winograd::MAX_DILATION` (phases too small for the tiles) stay direct.
     if winograd && Winograd::fits(c_out, kernel, pad_begin, pad_end, dilation, stride) {
         attrs.push(attr_string("algorithm", WINOGRAD));
         if precision != Precision::Fp32 {

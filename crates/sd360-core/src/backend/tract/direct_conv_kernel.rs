@@ -8,12 +8,13 @@
 //! matrix product scales to 1.5x on two threads. Here a tap that falls outside the volume is a
 //! masked-off lane or a skipped row, nothing is copied, and rows are independent tasks.
 //!
-//! Tiles, one output row (d, h) each, as wide as the registers allow:
+//! Tiles, one output row (d, h) each (one output channel on AVX2: three rows, see
+//! `single_channel`), as wide as the registers allow:
 //! - AVX-512: 48 columns (three 16-lane vectors) by 8 output channels, 24 accumulators of 32
 //!   registers. Per input value and tap: 3 (masked) loads, 8 broadcast weights, 24 FMAs.
 //! - AVX2: 24 columns (three 8-lane vectors) by 4 output channels, 12 accumulators of 16
 //!   registers (3 inputs and a weight fill the rest); an 8-channel block is two passes, the
-//!   second skipped when its channels do not exist (the 1-channel classifier ends).
+//!   second skipped when its channels do not exist.
 //!   Per input value and tap: 3 loads, 4 broadcasts, 12 FMAs. With stride 2 along rows the
 //!   row's input rows are first copied with even and odd columns apart (`DirectConv::apart`),
 //!   so the loads stay plain loads.
@@ -65,7 +66,8 @@ pub struct DirectConv {
 
 /// Where the convolution's output lands in the destination tensor `[c_out][dims]`: output
 /// (d, h, w) goes to `offset + step * (d, h, w)`, and is dropped past `dims`. Dense is offset 0,
-/// step 1; a transposed convolution's parity part has step 2 and offset 0 or 1.
+/// step 1; step 2 with offset 0 or 1 puts one parity of a transposed convolution's result in
+/// place ([`DirectDeconv`] itself goes through a row buffer, see its `run`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Place {
     pub dims: [usize; 3],
@@ -779,10 +781,11 @@ impl Dims {
 }
 
 /// The output pointer, shared by the row tasks (each writes its own rows; Winograd's tasks their
-/// own tiles).
+/// own tiles, the phases' tasks their own planes).
 #[derive(Clone, Copy)]
 pub(super) struct SharedOut(pub(super) *mut f32);
-// SAFETY: see `DirectConv::run` and `Winograd::run`: tasks write disjoint elements.
+// SAFETY: see `DirectConv::run_placed`, `DirectDeconv::run` and `Winograd::run`: tasks write
+// disjoint elements.
 unsafe impl Send for SharedOut {}
 unsafe impl Sync for SharedOut {}
 impl SharedOut {
@@ -1041,6 +1044,11 @@ pub(super) mod tests {
             ("3-D, 1 output channel, dilated in depth and along rows", case(2, 1, [3, 3, 3], [2, 1, 2], [2, 1, 2], [2, 1, 2], false, 23), [5, 5, 41]),
             ("2-D, 1 output channel, 3x5 kernel, one row", case(3, 1, [1, 3, 5], [0, 1, 2], [0, 1, 2], [1, 1, 1], true, 24), [1, 1, 26]),
             ("3-D, 1 output channel, stride 2 in depth", strided(case(2, 1, [3, 3, 3], [1, 1, 1], [1, 1, 1], [1, 1, 1], true, 25), [2, 1, 1]), [5, 5, 30]),
+            ("2-D, 1 output channel, 3x7 kernel", case(3, 1, [1, 3, 7], [0, 1, 3], [0, 1, 3], [1, 1, 1], false, 27), [1, 5, 45]),
+            // and the one-channel cases the row groups leave to the row kernel
+            ("2-D, 1 output channel, 7x1 kernel", case(2, 1, [1, 7, 1], [0, 3, 0], [0, 3, 0], [1, 1, 1], false, 28), [1, 9, 30]),
+            ("2-D, 1 output channel, dilated along height", case(2, 1, [1, 3, 3], [0, 2, 1], [0, 2, 1], [1, 2, 1], true, 29), [1, 8, 30]),
+            ("2-D, 1 output channel, stride 2 along rows only", strided(case(2, 1, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 1, 1], false, 30), [1, 1, 2]), [1, 7, 61]),
         ];
         for (what, conv, input) in &cases {
             for isa in Isa::supported() {

@@ -66,7 +66,7 @@ pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: bool, pr
     if let Some(isa) = kernel {
         let n = super::direct_conv::direct_deconvs(graph, isa);
         if n > 0 {
-            applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each, written in place by sd360's {isa} kernel"));
+            applied.push(format!("deconvolution: {n} stride-2 transposed convolutions as 8 convolutions each on sd360's {isa} kernel, their column parities interleaved row by row"));
         }
     } else {
         let n = deconvolutions(graph);

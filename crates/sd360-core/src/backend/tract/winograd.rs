@@ -628,13 +628,17 @@ trait Simd: Copy {
     /// Which of the `2 · LANES` columns from `start` lie in a row of `limit` (lane masks).
     type Cols: Copy;
     unsafe fn cols(start: isize, limit: usize) -> Self::Cols;
-    /// Which of the `2 · LANES + 3` columns from `start` lie in a row of `limit`.
+    /// Which of the columns `load_shifts` reads from `start` (`2 · LANES + 3` at most) lie in a
+    /// row of `limit`.
     type Window: Copy;
     unsafe fn window(start: isize, limit: usize) -> Self::Window;
-    /// `q[j]`'s lanes `l` hold `row[start + j + 2 l]` (`j` < 4), zero where that column is
-    /// outside the row (the address is then never read); `window` is `window(start, row length)`.
+    /// `q[j]`'s lanes hold `row[start + j + 2 t]` (`j` < 4) of the vector's tiles `t`, zero where
+    /// that column is outside the row (the address is then never read); `window` is
+    /// `window(start, row length)`. The lanes may hold the tiles in another order (AVX2: 0 1 4 5
+    /// 2 3 6 7), the same for every shift, which `store_pair` undoes.
     unsafe fn load_shifts(row: *const f32, start: isize, window: Self::Window) -> [Self; 4];
-    /// Writes `even` to columns `start + 2 l` and `odd` to `start + 2 l + 1`, those in the row.
+    /// Writes tile `t`'s `even` to column `start + 2 t` and its `odd` to `start + 2 t + 1`, those
+    /// in the row (the tiles in `load_shifts`' lane order).
     unsafe fn store_pair(row: *mut f32, start: usize, cols: Self::Cols, even: Self, odd: Self);
     /// `LANES` words of two bf16 values each (the bf16 products' operands).
     type Pairs: Copy;
@@ -1087,6 +1091,7 @@ mod tests {
             ("2-D odd dilation 2", 7, 20, false, [1, 9, 45], 2),
             ("2-D dilation 6", 5, 8, false, [1, 13, 50], 6),
             ("2-D dilation 24, rows below it", 3, 8, false, [1, 10, 61], 24),
+            ("3-D dilation 2", 6, 16, true, [4, 9, 34], 2),
             ("3-D dilation 3", 4, 12, true, [3, 8, 29], 3),
         ];
         for (what, c_in, c_out, three_d, input, k) in cases {
@@ -1133,6 +1138,7 @@ mod tests {
         assert!(!Winograd::fits(32, [1, 3, 3], [0, 1, 1], [0, 1, 1], [1, 2, 2], [1; 3]), "dilated without its pads");
         assert!(!Winograd::fits(32, [1, 3, 3], [0, 2, 2], [0, 2, 2], [1, 2, 1], [1; 3]), "dilated along rows only");
         assert!(!Winograd::fits(32, [3, 3, 3], [2, 2, 2], [2, 2, 2], [2, 2, 2], [1; 3]), "dilated in depth");
+        assert!(!Winograd::fits(32, [3, 3, 3], [1, 2, 2], [1, 2, 2], [2, 2, 2], [1; 3]), "dilated in depth, same pads in-plane");
         assert!(!Winograd::fits(32, [1, 1, 1], [0; 3], [0; 3], [1; 3], [1; 3]), "1x1");
         assert!(Winograd::new(&[0.0; 10], 8, 1, true, vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap_err().contains("weights"));
     }
