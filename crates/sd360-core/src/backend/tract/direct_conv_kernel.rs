@@ -481,36 +481,10 @@ impl DirectConv {
         let ktaps: usize = self.kernel.iter().product();
         let chan_out = dims.channel_out();
         let step = dims.place.step[2];
-        // per column tap: where the tile's first output reads (the row's base plus a column),
-        // and per vector of input its lanes inside the row: all (a plain load), some (a masked one)
-        let mut start = [0isize; MAX_ROW_TAPS];
-        let mut load = [[_mm256_setzero_si256(); 3]; MAX_ROW_TAPS];
-        let mut full = [[false; 3]; MAX_ROW_TAPS];
         let mut w0 = 0;
         while w0 < own {
-            for kx in 0..kw {
-                let col = w0 as isize + cols.shift[kx];
-                start[kx] = cols.base[kx] as isize + col;
-                for u in 0..3 {
-                    let (lo, hi) = lane_range(col + 8 * u as isize, cols.limit[kx], 8);
-                    load[kx][u] = lane_mask_avx2(lo, hi);
-                    full[kx][u] = lo == 0 && hi == 8;
-                }
-            }
-            let window = if prefetch { row_window(start[0], (TILE_AVX2 + (kw - 1) * self.dilation[2]) as isize, cols.limit[0]) } else { (0, 0) };
-            macro_rules! ld {
-                ($p:expr, $kx:expr, $u:expr) => {{
-                    // masked-off lanes are never read, so the address may lie outside
-                    let at = $p.wrapping_add(8 * $u);
-                    if full[$kx][$u] { _mm256_loadu_ps(at) } else { _mm256_maskload_ps(at, load[$kx][$u]) }
-                }};
-            }
-            macro_rules! inputs {
-                ($p:expr, $kx:expr) => {{
-                    let p = $p;
-                    [ld!(p, $kx, 0), ld!(p, $kx, 1), ld!(p, $kx, 2)]
-                }};
-            }
+            let loads = TileLoads::new(&cols, kw, w0);
+            let window = if prefetch { row_window(loads.start[0], (TILE_AVX2 + (kw - 1) * self.dilation[2]) as isize, cols.limit[0]) } else { (0, 0) };
             for block in 0..self.c_out.div_ceil(CO_BLOCK) {
                 let wb = self.packed.as_ptr().add(block * self.c_in * ktaps * CO_BLOCK);
                 let channels = CO_BLOCK.min(self.c_out - block * CO_BLOCK);
@@ -526,7 +500,7 @@ impl DirectConv {
                             let sums = &mut acc[ci & 1];
                             for &(t, roff) in taps {
                                 for kx in 0..kw {
-                                    let xs = inputs!(xc.add(roff).wrapping_offset(start[kx]), kx);
+                                    let xs = loads.vectors(xc.add(roff), kx);
                                     let wv = _mm256_broadcast_ss(&*wc.add((t * kw + kx) * CO_BLOCK));
                                     for v in 0..3 {
                                         sums[v] = _mm256_fmadd_ps(xs[v], wv, sums[v]);
@@ -546,7 +520,7 @@ impl DirectConv {
                             for &(t, roff) in taps {
                                 let xr = xc.add(roff);
                                 for kx in 0..kw {
-                                    let [x0, x1, x2] = inputs!(xr.wrapping_offset(start[kx]), kx);
+                                    let [x0, x1, x2] = loads.vectors(xr, kx);
                                     let wp = wc.add((t * kw + kx) * CO_BLOCK);
                                     for c in 0..CO_AVX2 {
                                         let wv = _mm256_broadcast_ss(&*wp.add(c));
@@ -823,6 +797,45 @@ impl<'a> Source<'a> {
             cols.shift[kx] = (kx * conv.dilation[2]) as isize - conv.pad_begin[2] as isize;
         }
         Source { x, chan: input.iter().product(), taps, cols, prefetch: true }
+    }
+}
+
+/// Where a tile of [`TILE_AVX2`] output columns from `w0` reads each column tap `kx`: the first
+/// input column (the row's base plus a column), and per vector the lanes inside the row (all: a
+/// plain load; some: a masked one).
+#[cfg(target_arch = "x86_64")]
+struct TileLoads {
+    start: [isize; MAX_ROW_TAPS],
+    mask: [[std::arch::x86_64::__m256i; 3]; MAX_ROW_TAPS],
+    full: [[bool; 3]; MAX_ROW_TAPS],
+}
+
+#[cfg(target_arch = "x86_64")]
+impl TileLoads {
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn new(cols: &ColumnTaps, kw: usize, w0: usize) -> Self {
+        let mut tile = TileLoads { start: [0; MAX_ROW_TAPS], mask: [[std::arch::x86_64::_mm256_setzero_si256(); 3]; MAX_ROW_TAPS], full: [[false; 3]; MAX_ROW_TAPS] };
+        for kx in 0..kw {
+            let col = w0 as isize + cols.shift[kx];
+            tile.start[kx] = cols.base[kx] as isize + col;
+            for u in 0..3 {
+                let (lo, hi) = lane_range(col + 8 * u as isize, cols.limit[kx], 8);
+                tile.mask[kx][u] = unsafe { lane_mask_avx2(lo, hi) };
+                tile.full[kx][u] = lo == 0 && hi == 8;
+            }
+        }
+        tile
+    }
+
+    /// The three input vectors of column tap `kx` of the tap row `row` (zeros outside the row).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn vectors(&self, row: *const f32, kx: usize) -> [std::arch::x86_64::__m256; 3] {
+        use std::arch::x86_64::*;
+        let p = row.wrapping_offset(self.start[kx]);
+        // masked-off lanes are never read, so the address may lie outside
+        std::array::from_fn(|u| unsafe { if self.full[kx][u] { _mm256_loadu_ps(p.wrapping_add(8 * u)) } else { _mm256_maskload_ps(p.wrapping_add(8 * u), self.mask[kx][u]) } })
     }
 }
 

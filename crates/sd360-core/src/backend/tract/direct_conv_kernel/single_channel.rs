@@ -52,9 +52,10 @@ impl DirectConv {
             n += 1;
         }
         let planes = &planes[..n];
+        let cols = Source::input(self, x, dims.input, &[]).cols;
         let mut w0 = 0;
         while w0 < own {
-            let tile = TileLoads::new(self, w0, iw);
+            let tile = TileLoads::new(&cols, kw, w0);
             let window = row_window(tile.start[0], (TILE_AVX2 + (kw - 1) * self.dilation[2]) as isize, iw);
             let mut acc = [[_mm256_setzero_ps(); 3]; ROWS];
             for ci in 0..self.c_in {
@@ -102,42 +103,5 @@ impl DirectConv {
             }
             w0 += TILE_AVX2;
         }
-    }
-}
-
-/// Where a tile of [`TILE_AVX2`] output columns from `w0` reads each column tap `kx`: the first
-/// input column, and per vector the lanes inside the row (all: a plain load; some: a masked one).
-#[cfg(target_arch = "x86_64")]
-struct TileLoads {
-    start: [isize; MAX_ROW_TAPS],
-    mask: [[std::arch::x86_64::__m256i; 3]; MAX_ROW_TAPS],
-    full: [[bool; 3]; MAX_ROW_TAPS],
-}
-
-#[cfg(target_arch = "x86_64")]
-impl TileLoads {
-    #[target_feature(enable = "avx2,fma")]
-    fn new(conv: &DirectConv, w0: usize, iw: usize) -> Self {
-        let mut tile = TileLoads { start: [0; MAX_ROW_TAPS], mask: [[std::arch::x86_64::_mm256_setzero_si256(); 3]; MAX_ROW_TAPS], full: [[false; 3]; MAX_ROW_TAPS] };
-        for kx in 0..conv.kernel[2] {
-            let col = w0 as isize + (kx * conv.dilation[2]) as isize - conv.pad_begin[2] as isize;
-            tile.start[kx] = col;
-            for u in 0..3 {
-                let (lo, hi) = lane_range(col + 8 * u as isize, iw, 8);
-                tile.mask[kx][u] = unsafe { lane_mask_avx2(lo, hi) };
-                tile.full[kx][u] = lo == 0 && hi == 8;
-            }
-        }
-        tile
-    }
-
-    /// The three input vectors of column tap `kx` from `row` (zeros outside the row).
-    #[inline]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn vectors(&self, row: *const f32, kx: usize) -> [std::arch::x86_64::__m256; 3] {
-        use std::arch::x86_64::*;
-        let p = row.wrapping_offset(self.start[kx]);
-        // masked-off lanes are never read, so the address may lie outside
-        std::array::from_fn(|u| unsafe { if self.full[kx][u] { _mm256_loadu_ps(p.wrapping_add(8 * u)) } else { _mm256_maskload_ps(p.wrapping_add(8 * u), self.mask[kx][u]) } })
     }
 }
