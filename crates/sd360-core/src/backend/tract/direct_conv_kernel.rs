@@ -197,13 +197,7 @@ impl DirectConv {
                 None => self.row(x, dims, r / output[1], r % output[1], out.get()),
             }
         };
-        match pool {
-            Some(pool) if pool.current_num_threads() > 1 => {
-                use rayon::prelude::*;
-                pool.install(|| (0..rows).into_par_iter().for_each(row));
-            }
-            _ => (0..rows).for_each(row),
-        }
+        each_task(pool, rows, row);
         Ok(())
     }
 
@@ -663,7 +657,8 @@ impl DirectDeconv {
             // a row buffer: the even part's row of every channel, then the odd part's
             let staged = Dims { input, output: own, place: Place { dims: [1, 1, own[2]], offset: [0; 3], step: [1; 3] } };
             let out = SharedOut(y.as_mut_ptr());
-            let row = |&(od, oh): &(usize, usize)| {
+            let row = |r: usize| {
+                let (od, oh) = rows[r];
                 STAGED.with(|buffer| {
                     let mut buffer = buffer.borrow_mut();
                     buffer.resize(2 * self.c_out * own[2], 0.0);
@@ -682,13 +677,7 @@ impl DirectDeconv {
                     }
                 })
             };
-            match pool {
-                Some(pool) if pool.current_num_threads() > 1 => {
-                    use rayon::prelude::*;
-                    pool.install(|| rows.par_iter().for_each(row));
-                }
-                _ => rows.iter().for_each(row),
-            }
+            each_task(pool, rows.len(), row);
         }
         Ok(())
     }
@@ -751,6 +740,15 @@ impl Dims {
 
     fn channel_out(&self) -> usize {
         self.place.dims.iter().product()
+    }
+}
+
+/// `task(i)` for `i` in `0..n`, on `pool`'s threads when it has more than one.
+pub(super) fn each_task(pool: Option<&rayon::ThreadPool>, n: usize, task: impl Fn(usize) + Sync + Send) {
+    use rayon::prelude::*;
+    match pool {
+        Some(pool) if pool.current_num_threads() > 1 => pool.install(|| (0..n).into_par_iter().for_each(task)),
+        _ => (0..n).for_each(task),
     }
 }
 

@@ -8,6 +8,8 @@
 //! kernel). The phases are copied out and back: two passes over input and output against
 //! hundreds of multiply-adds per cell.
 
+use super::direct_conv_kernel::each_task;
+
 /// Runs `conv` (an undilated convolution of `c_in` to `c_out` channels over `[depth][rows][cols]`
 /// volumes, writing every output cell) on each phase of `x` (`[c_in][input]`), and puts its
 /// outputs in place in `y` (`[c_out][input]`).
@@ -45,7 +47,7 @@ pub(super) fn run_phases(
                 // (phases are disjoint), and `y` outlives the loop.
                 unsafe { at.scatter(&ys[plane * at.size()..][..at.size()], out.plane(plane, h * w)) }
             };
-            each(pool, c_out * d, scatter);
+            each_task(pool, c_out * d, scatter);
         }
     }
     Ok(())
@@ -110,14 +112,6 @@ fn for_planes(pool: Option<&rayon::ThreadPool>, out: &mut [f32], size: usize, f:
     match pool {
         Some(pool) if pool.current_num_threads() > 1 => pool.install(|| out.par_chunks_exact_mut(size).enumerate().for_each(|(i, c)| f(i, c))),
         _ => out.chunks_exact_mut(size).enumerate().for_each(|(i, c)| f(i, c)),
-    }
-}
-
-fn each(pool: Option<&rayon::ThreadPool>, n: usize, f: impl Fn(usize) + Sync + Send) {
-    use rayon::prelude::*;
-    match pool {
-        Some(pool) if pool.current_num_threads() > 1 => pool.install(|| (0..n).into_par_iter().for_each(f)),
-        _ => (0..n).for_each(f),
     }
 }
 

@@ -23,7 +23,7 @@
 
 use std::cell::RefCell;
 
-use super::direct_conv_kernel::{lane_range, prefetch_columns, SharedOut, CO_BLOCK};
+use super::direct_conv_kernel::{each_task, lane_range, prefetch_columns, SharedOut, CO_BLOCK};
 use super::isa::Isa;
 use super::phases;
 use super::precision::{self, Precision};
@@ -249,13 +249,7 @@ impl Winograd {
                 unsafe { self.task(x, unit, out.get(), &mut s) }
             })
         };
-        match pool {
-            Some(pool) if pool.current_num_threads() > 1 => {
-                use rayon::prelude::*;
-                pool.install(|| (0..tasks).into_par_iter().for_each(task));
-            }
-            _ => (0..tasks).for_each(task),
-        }
+        each_task(pool, tasks, task);
         Ok(())
     }
 
