@@ -193,8 +193,8 @@ pub struct SgmArgs {
     /// Aggregation paths, 4 or 8 [default: 8].
     #[arg(long, value_name = "N", value_parser = clap::builder::PossibleValuesParser::new(["4", "8"]))]
     pub sgm_paths: Option<String>,
-    /// Reach of the edge-aware propagation of confident matches over the map, degrees; 0 keeps
-    /// the matches as they come out of the checks and the fill [default: 14].
+    /// Reach of the edge-aware propagation of confident matches over the map as planes,
+    /// degrees; 0 keeps the matches as they come out of the checks and the fill [default: 60].
     #[arg(long, value_name = "DEG")]
     pub sgm_propagation: Option<f64>,
 }

@@ -282,8 +282,8 @@ fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
     let c = maps::read_map(&conf, MapKind::Confidence).unwrap();
     assert!(c.data.iter().all(|v| (0.0..=1.0).contains(v)));
     let (mae, sure_mae, kept) = sgm_errors(&disp, &c.data);
-    // Measured 2026-12-21: 0.40° over all pixels (0.51° before the propagation), 0.16° over the
-    // 47 % of confidence >= 0.5.
+    // Measured 2026-12-22: 0.39° over all pixels (0.51° before the propagation, 0.40° with the
+    // previous one's weighted mean), 0.13° over the 40 % of confidence >= 0.5.
     assert!(mae < 0.6, "disparity MAE {mae}°");
     assert!(sure_mae < 0.5 * mae && kept > 0.3, "confident: {sure_mae}° on {kept} of the pixels");
 

@@ -227,23 +227,31 @@ fn a_constant_disparity_is_found_where_the_cost_peaks() {
     assert!(total[best] * 2 < total[2], "the peak stands out: {total:?}");
     assert!(costs.iter().all(|&c| c <= COST_MAX));
 
-    let out = sgm::estimate(&top, &bottom, &SgmParams::default(), Isa::detect()).unwrap();
-    let (lo, hi) = ((0.05 * h as f64) as usize, h - (0.05 * h as f64) as usize);
-    let inner: Vec<f32> = (lo..hi)
-        .flat_map(|r| (0..w).map(move |c| (r, c)))
-        .map(|(r, c)| out.disparity.get(r, c))
-        .collect();
-    let med = median(inner.clone());
-    assert!(
-        (med as f64 - d_deg).abs() < 0.1 * step + 0.02,
-        "median {med}° for {d_deg}°"
-    );
-    let close = inner
-        .iter()
-        .filter(|&&v| (v as f64 - d_deg).abs() < 0.5 * step)
-        .count() as f64
-        / inner.len() as f64;
-    assert!(close > 0.95, "{close} of the pixels within half a level");
+    // The matches themselves, away from the poles; then with the propagation, which fits
+    // planes: one disparity at every latitude is no surface in space (toward the north pole the
+    // bottom view's angle θ + d passes 180°), so only the mid-latitudes (±55°), where planes
+    // can follow it, are held to the same bounds.
+    let unpropagated = SgmParams { propagation_deg: None, ..SgmParams::default() };
+    let margin = (0.05 * h as f64) as usize;
+    for (params, rows) in [(unpropagated, margin..h - margin), (SgmParams::default(), 20..h - 20)] {
+        let out = sgm::estimate(&top, &bottom, &params, Isa::detect()).unwrap();
+        let inner: Vec<f32> = rows
+            .clone()
+            .flat_map(|r| (0..w).map(move |c| (r, c)))
+            .map(|(r, c)| out.disparity.get(r, c))
+            .collect();
+        let med = median(inner.clone());
+        assert!(
+            (med as f64 - d_deg).abs() < 0.1 * step + 0.02,
+            "median {med}° for {d_deg}° (rows {rows:?})"
+        );
+        let close = inner
+            .iter()
+            .filter(|&&v| (v as f64 - d_deg).abs() < 0.5 * step)
+            .count() as f64
+            / inner.len() as f64;
+        assert!(close > 0.95, "{close} of the pixels within half a level (rows {rows:?})");
+    }
 }
 
 #[test]
@@ -268,16 +276,18 @@ fn a_pair_rolled_across_the_seam_gives_the_rolled_disparity() {
     let a = sgm::estimate(&top, &bottom, &params, Isa::detect()).unwrap();
     let s = 37;
     let b = sgm::estimate(&roll(&top, s), &roll(&bottom, s), &params, Isa::detect()).unwrap();
+    // Equal up to rounding: the propagation's planes are fitted in directions whose sines and
+    // cosines of longitude change with the roll in their last bits.
     let mut same = 0;
     for r in 0..h {
         for c in 0..w {
-            if a.disparity.get(r, c) == b.disparity.get(r, (c + s) % w) {
+            if (a.disparity.get(r, c) - b.disparity.get(r, (c + s) % w)).abs() < 1e-3 {
                 same += 1;
             }
         }
     }
     let frac = same as f64 / (h * w) as f64;
-    assert!(frac > 0.999, "{frac} of the pixels equal after rolling");
+    assert!(frac > 0.999, "{frac} of the pixels equal (within 0.001°) after rolling");
 }
 
 #[test]
@@ -314,49 +324,48 @@ fn the_consistency_check_marks_an_occlusion() {
         width: w,
         data: g.iter().flat_map(|&v| [v, v, v]).collect(),
     };
-    let out = sgm::estimate(
-        &rgb(&top),
-        &rgb(&bottom),
-        &SgmParams::default(),
-        Isa::detect(),
-    )
-    .unwrap();
-    let occluded: Vec<(usize, usize)> = (32..40)
-        .flat_map(|r| (62..98).map(move |c| (r, c)))
+    let (occluded_rows, occluded_cols) = (32..40, 62..98);
+    let occluded: Vec<(usize, usize)> = occluded_rows
+        .flat_map(|r| occluded_cols.clone().map(move |c| (r, c)))
         .collect();
-    let marked = occluded
-        .iter()
-        .filter(|&&(r, c)| out.confidence.get(r, c) == 0.0)
-        .count();
-    assert!(
-        marked * 10 >= occluded.len() * 8,
-        "{marked} of {} occluded pixels marked",
-        occluded.len()
-    );
-    // Elsewhere (away from the square's edges and the poles) the matches are confident.
-    let mut confident = 0;
-    let mut total = 0;
-    for r in 10..h - 10 {
-        for c in 0..w {
-            if (26..66).contains(&r) && (54..106).contains(&c) {
-                continue;
+    let unpropagated = SgmParams { propagation_deg: None, ..SgmParams::default() };
+    for params in [unpropagated, SgmParams::default()] {
+        let out = sgm::estimate(&rgb(&top), &rgb(&bottom), &params, Isa::detect()).unwrap();
+        let marked = occluded
+            .iter()
+            .filter(|&&(r, c)| out.confidence.get(r, c) == 0.0)
+            .count();
+        assert!(
+            marked * 10 >= occluded.len() * 8,
+            "{marked} of {} occluded pixels marked",
+            occluded.len()
+        );
+        // Elsewhere (away from the square's edges and the poles) the matches are confident.
+        let mut confident = 0;
+        let mut total = 0;
+        for r in 10..h - 10 {
+            for c in 0..w {
+                if (26..66).contains(&r) && (54..106).contains(&c) {
+                    continue;
+                }
+                total += 1;
+                confident += usize::from(out.confidence.get(r, c) > 0.0);
             }
-            total += 1;
-            confident += usize::from(out.confidence.get(r, c) > 0.0);
         }
+        assert!(
+            confident * 10 >= total * 9,
+            "{confident} of {total} background pixels confident"
+        );
+        // The hole is filled from the background, not the square: by the fill itself to within
+        // a level; the propagation's planes, which here see no colour edge between the square
+        // and the background (one texture), draw on both, but stay nearer the background.
+        let filled: Vec<f32> = occluded
+            .iter()
+            .map(|&(r, c)| out.disparity.get(r, c))
+            .collect();
+        let med = median(filled) as f64;
+        let (bg, fg) = (kb as f64 * step, kf as f64 * step);
+        let bound = if params.propagation_deg.is_none() { step } else { (fg - bg) / 2.0 };
+        assert!((med - bg).abs() < bound, "occluded band filled at {med}° (background {bg}°)");
     }
-    assert!(
-        confident * 10 >= total * 9,
-        "{confident} of {total} background pixels confident"
-    );
-    // The hole is filled from the background, not the square.
-    let filled: Vec<f32> = occluded
-        .iter()
-        .map(|&(r, c)| out.disparity.get(r, c))
-        .collect();
-    let med = median(filled) as f64;
-    assert!(
-        (med - kb as f64 * step).abs() < step,
-        "occluded band filled at {med}°"
-    );
 }

@@ -7,7 +7,7 @@
 //! along 8 wrapping paths ([`aggregate`]), the best level and the bottom view's best level ([`select`]), a
 //! sub-level refinement on the images ([`subpixel`]), a consistency check, speckle removal, filling from the background
 //! and a median ([`filter`]), a confidence from the cost margin and the check, and the
-//! confident matches spread over the map along the image's surfaces ([`propagate`]).
+//! confident matches spread over the map as planes along the image's surfaces ([`propagate`]).
 //! Only the u16 sums `S` are held (`H·W·levels·2` bytes: 200 MB at 512x1024 and 68°), never a
 //! float volume. Inputs taller than [`SgmParams::max_rows`] are matched at that height and the
 //! result resized back (disparity in degrees does not depend on resolution).
@@ -62,13 +62,21 @@ pub struct SgmParams {
     /// disparity MAE rose by 0.04 %.
     pub min_disparity_levels: f32,
     /// Reach, in degrees, of the edge-aware propagation of confident matches into the whole map
-    /// ([`propagate`]); `None` keeps the filled matches as they are. At 14° (20 pixels at 256
-    /// rows; 7-28° gave about the same) our photographic validation split's disparity MAE fell
-    /// 15 % (0.964° to 0.821° over its 100 pairs), its confident pixels' 15 %.
+    /// as planes ([`propagate`]); `None` keeps the filled matches as they are. On the 100 pairs
+    /// of our photographic validation split: no propagation 0.964° disparity MAE; the
+    /// confidence-weighted mean of the matches (the previous version) 0.821° at 14° and 0.808°
+    /// at 28°; planes 0.790° at 14°, 0.765° at 28°, 0.752° at 60° (colour scale 40).
     pub propagation_deg: Option<f64>,
-    /// Colour difference (sum over RGB, 0-255) that weighs as much as the reach (25-60 gave
-    /// about the same).
+    /// Colour difference (sum over RGB, 0-255) that weighs as much as the reach. With planes at
+    /// 60° on the same split: 40 gave 0.752°, 60 0.741°, 80 0.743° (at 40°, 100 gave 0.755°; at
+    /// 14°, 25 was 3 % worse than 40).
     pub propagation_color: f32,
+    /// How far, in levels, a match may lie from the plane its surroundings fit before it counts
+    /// less: its confidence is multiplied by `exp(−(δ/τ)²)` and a second fit is made with those
+    /// weights. A wrong match that its surface disagrees with loses its say in the fill and in
+    /// the confidence map: at 2 levels the validation split's confident pixels (≥ 0.5) went from
+    /// 0.344° on 54.4 % of them to 0.313° on 51.5 %, its whole map from 0.741° to 0.736°.
+    pub agreement_levels: f32,
 }
 
 impl Default for SgmParams {
@@ -85,8 +93,9 @@ impl Default for SgmParams {
             speckle_levels: 1.0,
             confidence_margin: 0.7,
             min_disparity_levels: 0.5,
-            propagation_deg: Some(14.0),
-            propagation_color: 40.0,
+            propagation_deg: Some(60.0),
+            propagation_color: 60.0,
+            agreement_levels: 2.0,
         }
     }
 }
@@ -123,6 +132,9 @@ impl SgmParams {
         if !(self.propagation_color.is_finite() && self.propagation_color > 0.0) {
             return bad("the propagation's colour scale must be positive");
         }
+        if !(self.agreement_levels.is_finite() && self.agreement_levels > 0.0) {
+            return bad("the agreement scale must be a positive number of levels");
+        }
         if !(self.confidence_margin.is_finite() && self.confidence_margin > 0.0) {
             return bad("the confidence margin must be positive");
         }
@@ -149,7 +161,7 @@ impl SgmParams {
             self.max_disparity_deg,
             self.max_rows,
             match self.propagation_deg {
-                Some(deg) => format!("propagation {deg}°"),
+                Some(deg) => format!("planes propagated {deg}°"),
                 None => "no propagation".to_string(),
             },
             isa.name()
@@ -241,7 +253,7 @@ pub fn match_levels(
     let mut disp = sel.top;
     filter::fill_directional(&mut disp, &status, h, w, h / 2);
     let mut disp = filter::median3(&disp, h, w);
-    let conf: Vec<f32> = (0..h * w)
+    let mut conf: Vec<f32> = (0..h * w)
         .map(|i| {
             if valid[i] {
                 (sel.margin[i] / params.confidence_margin).clamp(0.0, 1.0)
@@ -255,8 +267,15 @@ pub fn match_levels(
             sigma_space: (deg * h as f64 / 180.0) as f32,
             sigma_color: params.propagation_color,
             iterations: propagate::ITERATIONS,
+            ridge: propagate::RIDGE,
         };
-        disp = propagate::propagate(&disp, &conf, top, &spread);
+        let max_level = (levels - 1) as f32;
+        // A first fit judges each match by its surface; the second leaves out those it doubts.
+        let fit = propagate::propagate(&disp, &conf, top, &spread, max_level);
+        for ((c, d), f) in conf.iter_mut().zip(&disp).zip(&fit) {
+            *c *= (-((d - f) / params.agreement_levels).powi(2)).exp();
+        }
+        disp = propagate::propagate(&disp, &conf, top, &spread, max_level);
     }
     (disp, conf)
 }
