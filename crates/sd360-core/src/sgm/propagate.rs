@@ -120,7 +120,7 @@ pub fn propagate(
     out
 }
 
-/// `a·x = b` for a symmetric 3x3 `a` by Cramer's rule; `None` when singular.
+/// `a·x = b` for a symmetric 3x3 `a` by Cramer's rule; `None` when singular (or not finite).
 fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
     let det3 = |m: [[f64; 3]; 3]| {
         m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
@@ -128,7 +128,7 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     };
     let det = det3(a);
-    if !(det.abs() > 1e-300) {
+    if !det.is_normal() {
         return None;
     }
     let mut x = [0.0; 3];
