@@ -229,7 +229,7 @@ fn a_constant_disparity_is_found_where_the_cost_peaks() {
 
     // The matches themselves, away from the poles; then with the propagation, which fits
     // planes: one disparity at every latitude is no surface in space (toward the north pole the
-    // bottom view's angle θ + d passes 180°), so only the mid-latitudes (±55°), where planes
+    // bottom view's angle θ + d passes 180°), so only the mid-latitudes (±52°), where planes
     // can follow it, are held to the same bounds.
     let unpropagated = SgmParams { propagation_deg: None, ..SgmParams::default() };
     let margin = (0.05 * h as f64) as usize;

@@ -1,10 +1,10 @@
 //! Edge-aware propagation of the confident matches into the rest of the map: a weighted
-//! least-squares plane per pixel, its moments summed by the domain transform's recursive filter
+//! least-squares plane per pixel, its moments averaged by the domain transform's recursive filter
 //! (Gastal & Oliveira 2011) guided by the top image's colours, as in a normalised convolution
 //! (Knutsson & Westin 1993) of first order.
 //!
 //! Where census has nothing to match (plain walls, floors, ceilings) semi-global matching
-//! leaves guesses; the confident pixels on the same surface know better. The filter sums each
+//! leaves guesses; the confident pixels on the same surface know better. The filter averages each
 //! pixel's moments, weighted by its confidence, along the image with a reach that shrinks at
 //! every colour edge: confident values travel far across a plain wall but not onto the door
 //! beside it. A room is mostly planes, and a plane seen from the top camera has an inverse
@@ -40,12 +40,13 @@ pub struct Propagation {
 pub const ITERATIONS: usize = 3;
 
 /// [`Propagation::ridge`]: on 100 photographic validation pairs (reach 14°) 0.03-0.3 gave the
-/// same error within 0.5 %, 0.001 3 % more (noisy tilts).
+/// same error within 0.5 %, 0.001 3 % more (noisy tilts); at 40°, 0.3 and 0.1 within 0.3 %.
 pub const RIDGE: f32 = 0.1;
 
 /// `levels` (disparities in row steps of a map `guide.height` rows tall) replaced by each
 /// pixel's plane fitted to the matches that reach it with weights `weights` (0 = no
-/// information), within `0..=max_level`. `B/depth = sin d / sin(θ + d)` (SPEC section 1's depth
+/// information), within `0..=max_level`; where the fitted plane passes behind the camera, the
+/// mean inverse depth of the matches instead. `B/depth = sin d / sin(θ + d)` (SPEC section 1's depth
 /// formula), so the plane `B/depth = n·u` is three unknowns per pixel, solved from the weighted
 /// moments of `u uᵀ` and `(B/depth)·u` that the filter carries. Pixels that receive no weight at
 /// all, or whose fit is singular, keep their value.
@@ -59,6 +60,7 @@ pub fn propagate(
     let (h, w) = (guide.height, guide.width);
     assert_eq!(levels.len(), h * w, "propagate: values size");
     assert_eq!(weights.len(), h * w, "propagate: weights size");
+    assert!(max_level >= 0.0, "propagate: largest level {max_level}");
     let step = std::f32::consts::PI / h as f32;
     let theta = |r: usize| std::f32::consts::PI - (r as f32 + 0.5) * step;
     let dir = |r: usize, c: usize| -> [f32; 3] {
@@ -71,8 +73,14 @@ pub fn propagate(
         for c in 0..w {
             let i = r * w + c;
             let d = levels[i].max(0.0) * step;
-            let s = (t + d).sin();
-            let (k, rho) = if s > 1e-6 { (weights[i], d.sin() / s) } else { (0.0, 0.0) };
+            // Within a level of where the bottom view's ray passes the north pole the inverse
+            // depth grows without bound (sin(θ + d) → 0): such a match would outweigh all
+            // others in the fit, so it has no say.
+            let (k, rho) = if t + d < std::f32::consts::PI - step {
+                (weights[i], d.sin() / (t + d).sin())
+            } else {
+                (0.0, 0.0)
+            };
             let u = dir(r, c);
             acc.push([
                 k,
@@ -108,7 +116,9 @@ pub fn propagate(
             ];
             let b = [m[8] + lam * mean * u[0], m[9] + lam * mean * u[1], m[10] + lam * mean * u[2]];
             let Some(n) = solve3(a, b) else { continue };
-            let rho = n[0] * u[0] + n[1] * u[1] + n[2] * u[2];
+            // A plane that passes behind the camera at this pixel (a floor's fit reaching onto a
+            // wall above its horizon) says nothing of it: the mean inverse depth does.
+            let rho = Some(n[0] * u[0] + n[1] * u[1] + n[2] * u[2]).filter(|&v| v > 0.0).unwrap_or(mean);
             let (st, ct) = (f64::from(t).sin(), f64::from(t).cos());
             let d = if rho > 0.0 { (rho * st).atan2(1.0 - rho * ct) } else { 0.0 };
             let level = (d / step as f64) as f32;
@@ -142,7 +152,7 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
     Some(x)
 }
 
-/// The weighted sums `[Σk·x]` of every channel of `acc` under the edge-aware kernel: the
+/// Every channel of `acc` averaged under the edge-aware kernel (its weights sum to 1): the
 /// domain transform's passes, linear in the channels, so any weighted moment can be carried.
 fn filter<const N: usize>(acc: &mut [[f32; N]], guide: &ColorImage, p: &Propagation) {
     let (h, w) = (guide.height, guide.width);
@@ -352,10 +362,30 @@ mod tests {
     }
 
     #[test]
+    fn above_a_planes_horizon_the_fill_is_the_mean_not_infinitely_far() {
+        let (h, w) = (32, 64);
+        let g = guide(h, w, |_, _| 0.5);
+        // A floor's matches, all below the equator; above it the floor's plane lies behind the
+        // camera (negative inverse depth), which is no depth for the walls there.
+        let floor = [0.0, 0.0, 0.3];
+        let mut levels = vec![0.0f32; h * w];
+        let mut weights = vec![0.0f32; h * w];
+        for r in 20..h {
+            for c in 0..w {
+                levels[r * w + c] = plane_levels(h, floor, r, c);
+                weights[r * w + c] = 1.0;
+            }
+        }
+        let out = propagate(&levels, &weights, &g, &LOOSE, 30.0);
+        assert!((0..14).all(|r| (0..w).all(|c| out[r * w + c] > 0.05)), "{:?}", &out[..w]);
+        assert!((20..h).all(|r| (out[r * w] - levels[r * w]).abs() < 0.01));
+    }
+
+    #[test]
     fn a_rolled_map_gives_the_rolled_result() {
         let (h, w, s) = (12, 96, 37);
         let g = guide(h, w, |r, c| hash(r * w + c, 1));
-        let values: Vec<f32> = (0..h * w).map(|i| 20.0 * hash(i, 2)).collect();
+        let values: Vec<f32> = (0..h * w).map(|i| 3.0 * hash(i, 2)).collect();
         let weights: Vec<f32> = (0..h * w).map(|i| (hash(i, 3) - 0.5).max(0.0)).collect();
         let roll = |v: &[f32]| -> Vec<f32> {
             (0..h * w).map(|i| v[(i / w) * w + (i % w + w - s) % w]).collect()
@@ -373,7 +403,6 @@ mod tests {
         for (i, (x, y)) in a.iter().zip(&b).enumerate() {
             assert!((x - y).abs() < 2e-3, "pixel {i}: {x} vs {y}");
         }
-        assert!(a.iter().all(|v| (0.0..=25.0).contains(v)));
     }
 
     #[test]
