@@ -48,7 +48,8 @@ pub const RIDGE: f32 = 0.1;
 /// information), within `0..=max_level`; where the fitted plane passes behind the camera, the
 /// mean inverse depth of the matches instead. `B/depth = sin d / sin(θ + d)` (SPEC section 1's depth
 /// formula), so the plane `B/depth = n·u` is three unknowns per pixel, solved from the weighted
-/// moments of `u uᵀ` and `(B/depth)·u` that the filter carries. Pixels that receive no weight at
+/// moments of `u uᵀ` and `(B/depth)·u` that the filter carries, each match weighted so that the
+/// squares are of its error in levels. Pixels that receive no weight at
 /// all, or whose fit is singular, keep their value.
 pub fn propagate(
     levels: &[f32],
@@ -77,7 +78,12 @@ pub fn propagate(
             // depth grows without bound (sin(θ + d) → 0): such a match would outweigh all
             // others in the fit, so it has no say.
             let (k, rho) = if t + d < std::f32::consts::PI - step {
-                (weights[i], d.sin() / (t + d).sin())
+                // The fit is in inverse depth but the matches' errors are in levels: weighing
+                // each by (dd/dρ)² = (sin²(θ + d) / sin θ)² makes it least squares in levels, so
+                // that matches toward the poles, where a level is a large change of ρ near the
+                // south pole and a small one near the north, count as much as they are worth.
+                let s = (t + d).sin();
+                (weights[i] * (s * s / t.sin()).powi(2), d.sin() / s)
             } else {
                 (0.0, 0.0)
             };
