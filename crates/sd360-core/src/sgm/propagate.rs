@@ -49,7 +49,7 @@ pub const RIDGE: f32 = 0.1;
 /// mean inverse depth of the matches instead. `B/depth = sin d / sin(θ + d)` (SPEC section 1's depth
 /// formula), so the plane `B/depth = n·u` is three unknowns per pixel, solved from the weighted
 /// moments of `u uᵀ` and `(B/depth)·u` that the filter carries, each match weighted so that the
-/// squares are of its error in levels. Pixels that receive no weight at
+/// squares are of its error in levels (up to a weight of 1). Pixels that receive no weight at
 /// all, or whose fit is singular, keep their value.
 pub fn propagate(
     levels: &[f32],
@@ -78,12 +78,14 @@ pub fn propagate(
             // depth grows without bound (sin(θ + d) → 0): such a match would outweigh all
             // others in the fit, so it has no say.
             let (k, rho) = if t + d < std::f32::consts::PI - step {
-                // The fit is in inverse depth but the matches' errors are in levels: weighing
-                // each by (dd/dρ)² = (sin²(θ + d) / sin θ)² makes it least squares in levels, so
-                // that matches toward the poles, where a level is a large change of ρ near the
-                // south pole and a small one near the north, count as much as they are worth.
+                // The fit is in inverse depth but the matches' errors are in levels: a match
+                // whose level is a large change of ρ (toward the north-pole limit) would pull the
+                // fit by more than it knows, so it is weighed by (dd/dρ)² = (sin²(θ + d) / sin θ)²,
+                // least squares in levels. Never above 1: toward the south pole the factor grows
+                // without bound, and a few near matches there would then own the whole fit (a
+                // plain floor filled at 67° in a test pair; capped, validation is the same).
                 let s = (t + d).sin();
-                (weights[i] * (s * s / t.sin()).powi(2), d.sin() / s)
+                (weights[i] * (s * s / t.sin()).powi(2).min(1.0), d.sin() / s)
             } else {
                 (0.0, 0.0)
             };
