@@ -65,7 +65,9 @@ pub struct SgmParams {
     /// as planes ([`propagate`]); `None` keeps the filled matches as they are. On the 100 pairs
     /// of our photographic validation split: no propagation 0.964° disparity MAE; the
     /// confidence-weighted mean of the matches (the previous version) 0.821° at 14° and 0.808°
-    /// at 28°; planes 0.790° at 14°, 0.765° at 28°, 0.752° at 60° (colour scale 40).
+    /// at 28°; planes 0.790° at 14°, 0.765° at 28°, 0.752° at 60° (colour scale 40); with
+    /// everything below and the level weighting of [`propagate`], 0.686° at 40°, 0.681° at 60°,
+    /// 0.682° at 90°.
     pub propagation_deg: Option<f64>,
     /// Colour difference (sum over RGB, 0-255) that weighs as much as the reach. With planes at
     /// 60° on the same split: 40 gave 0.752°, 60 0.741°, 80 0.743° (at 40°, 100 gave 0.755°; at
