@@ -272,12 +272,13 @@ pub fn match_levels(
             ridge: propagate::RIDGE,
         };
         let max_level = (levels - 1) as f32;
+        let domain = propagate::Domain::new(top, &spread);
         // A first fit judges each match by its surface; the second leaves out those it doubts.
-        let fit = propagate::propagate(&disp, &conf, top, &spread, max_level);
+        let fit = propagate::propagate_on(&domain, &disp, &conf, max_level);
         for ((c, d), f) in conf.iter_mut().zip(&disp).zip(&fit) {
             *c *= (-((d - f) / params.agreement_levels).powi(2)).exp();
         }
-        disp = propagate::propagate(&disp, &conf, top, &spread, max_level);
+        disp = propagate::propagate_on(&domain, &disp, &conf, max_level);
     }
     (disp, conf)
 }

@@ -58,7 +58,12 @@ pub fn propagate(
     p: &Propagation,
     max_level: f32,
 ) -> Vec<f32> {
-    let (h, w) = (guide.height, guide.width);
+    propagate_on(&Domain::new(guide, p), levels, weights, max_level)
+}
+
+/// [`propagate`] over a [`Domain`] made once for several fits on the same image.
+pub fn propagate_on(domain: &Domain, levels: &[f32], weights: &[f32], max_level: f32) -> Vec<f32> {
+    let (h, w, p) = (domain.h, domain.w, &domain.p);
     assert_eq!(levels.len(), h * w, "propagate: values size");
     assert_eq!(weights.len(), h * w, "propagate: weights size");
     assert!(max_level >= 0.0, "propagate: largest level {max_level}");
@@ -105,7 +110,7 @@ pub fn propagate(
             ]);
         }
     }
-    filter(&mut acc, guide, p);
+    domain.filter(&mut acc);
     let mut out = levels.to_vec();
     for r in 0..h {
         let t = theta(r);
@@ -160,36 +165,54 @@ fn solve3(a: [[f64; 3]; 3], b: [f64; 3]) -> Option<[f64; 3]> {
     Some(x)
 }
 
-/// Every channel of `acc` averaged under the edge-aware kernel (its weights sum to 1): the
-/// domain transform's passes, linear in the channels, so any weighted moment can be carried.
-fn filter<const N: usize>(acc: &mut [[f32; N]], guide: &ColorImage, p: &Propagation) {
-    let (h, w) = (guide.height, guide.width);
-    assert_eq!(acc.len(), h * w, "propagate: channels size");
-    let ratio = p.sigma_space / p.sigma_color;
-    let diff = |i: usize, j: usize| -> f32 {
-        let (a, b) = (&guide.data[3 * i..3 * i + 3], &guide.data[3 * j..3 * j + 3]);
-        255.0 * ((a[0] - b[0]).abs() + (a[1] - b[1]).abs() + (a[2] - b[2]).abs())
-    };
-    // Domain distances to the previous pixel of the row (wrapping) and of the column.
-    let mut across = vec![0f32; h * w];
-    let mut down = vec![0f32; h * w];
-    for r in 0..h {
-        let lat = std::f32::consts::PI * (0.5 - (r as f32 + 0.5) / h as f32);
-        let width = lat.cos().max(1e-3);
-        for c in 0..w {
-            let i = r * w + c;
-            across[i] = width + ratio * diff(i, r * w + (c + w - 1) % w);
-            down[i] = if r == 0 { 0.0 } else { 1.0 + ratio * diff(i, i - w) };
+/// The guide image's domain distances under one [`Propagation`]: what every fit on that image
+/// shares.
+pub struct Domain {
+    h: usize,
+    w: usize,
+    p: Propagation,
+    /// Distance to the previous pixel of the row (wrapping).
+    across: Vec<f32>,
+    /// Distance to the previous pixel of the column (0 on the first row).
+    down: Vec<f32>,
+}
+
+impl Domain {
+    pub fn new(guide: &ColorImage, p: &Propagation) -> Self {
+        let (h, w) = (guide.height, guide.width);
+        let ratio = p.sigma_space / p.sigma_color;
+        let diff = |i: usize, j: usize| -> f32 {
+            let (a, b) = (&guide.data[3 * i..3 * i + 3], &guide.data[3 * j..3 * j + 3]);
+            255.0 * ((a[0] - b[0]).abs() + (a[1] - b[1]).abs() + (a[2] - b[2]).abs())
+        };
+        let mut across = vec![0f32; h * w];
+        let mut down = vec![0f32; h * w];
+        for r in 0..h {
+            let lat = std::f32::consts::PI * (0.5 - (r as f32 + 0.5) / h as f32);
+            let width = lat.cos().max(1e-3);
+            for c in 0..w {
+                let i = r * w + c;
+                across[i] = width + ratio * diff(i, r * w + (c + w - 1) % w);
+                down[i] = if r == 0 { 0.0 } else { 1.0 + ratio * diff(i, i - w) };
+            }
         }
+        Self { h, w, p: *p, across, down }
     }
-    let n = p.iterations.max(1);
-    for it in 0..n {
-        // Each pass pair's sigma, so that the passes together have variance sigma_space².
-        let sigma = p.sigma_space * 3f32.sqrt() * 2f32.powi((n - it - 1) as i32)
-            / (4f32.powi(n as i32) - 1.0).sqrt();
-        let a = (-(2f32.sqrt()) / sigma).exp();
-        rows_pass(acc, &across, a, w);
-        columns_pass(acc, &down, a, h, w);
+
+    /// Every channel of `acc` averaged under the edge-aware kernel (its weights sum to 1): the
+    /// domain transform's passes, linear in the channels, so any weighted moment can be carried.
+    fn filter<const N: usize>(&self, acc: &mut [[f32; N]]) {
+        let (h, w, p) = (self.h, self.w, &self.p);
+        assert_eq!(acc.len(), h * w, "propagate: channels size");
+        let n = p.iterations.max(1);
+        for it in 0..n {
+            // Each pass pair's sigma, so that the passes together have variance sigma_space².
+            let sigma = p.sigma_space * 3f32.sqrt() * 2f32.powi((n - it - 1) as i32)
+                / (4f32.powi(n as i32) - 1.0).sqrt();
+            let a = (-(2f32.sqrt()) / sigma).exp();
+            rows_pass(acc, &self.across, a, w);
+            columns_pass(acc, &self.down, a, h, w);
+        }
     }
 }
 
