@@ -6,4 +6,4 @@ cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 cargo build --workspace --locked
 NODEVICE_SELECT=1 cargo test --workspace --locked
-SD360_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/sd360" .venv/bin/python -m pytest -q tests/python python-export/tests
+SD360_BIN="${CARGO_TARGET_DIR:-$PWD/target}/debug/sd360" .venv/bin/python -m pytest -q --durations=15 tests/python python-export/tests
