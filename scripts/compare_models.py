@@ -1,8 +1,8 @@
 #!/usr/bin/env python3
 """Issue 16's comparison of weights files on the splits it names, as a Markdown table.
 
-    .venv/bin/python scripts/compare_models.py shipped=runs/shipped.pt step2000=runs/photo256-mix3/best.pt \
-        [--bf16] [--json runs/compare.json] [--splits choice|report|all]
+    .venv/bin/python scripts/compare_models.py shipped=models/sd360-default.onnx step2000=runs/photo256-mix3/best.pt \
+        [--bf16] [--json runs/compare.json] [--splits choice|report|all] [--earlier runs/compare_shipped.json]
 
 The first model is the reference: every other row gives its change against it in per cent. The
 validation splits (`choice`) are where weights are chosen; the test splits (`report`) only report:
@@ -85,7 +85,9 @@ def table(results: dict, labels: list[str], splits: list[str]) -> str:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("models", nargs="+", help="LABEL=WEIGHTS (.pt or .onnx); the first is the reference")
+    ap.add_argument("models", nargs="*", help="LABEL=WEIGHTS (.pt or .onnx); the first is the reference")
+    ap.add_argument("--earlier", type=Path, action="append", default=[],
+                    help="a --json file of an earlier run: its models come first, not evaluated again")
     ap.add_argument("--splits", choices=list(GROUPS), default="all")
     ap.add_argument("--bf16", action="store_true", help="the network in bfloat16 (where the CPU has the units)")
     ap.add_argument("--json", type=Path, help="also write every number here")
@@ -106,6 +108,16 @@ def main() -> None:
         models.append((label, weights_file(Path(path))))
     splits = GROUPS[args.splits]
     results = {}
+    for path in args.earlier:
+        if not path.is_file():
+            raise SystemExit(f"{path}: no such file (a --json of an earlier run)")
+        for label, by_split in json.loads(path.read_text()).items():
+            missing = [s for s in splits if s not in by_split]
+            if missing:
+                raise SystemExit(f"{path}: {label} has no {', '.join(missing)}")
+            results[label] = by_split
+    if not results and not models:
+        raise SystemExit("no models to compare")
     for label, weights in models:
         results[label] = {}
         for split in splits:
@@ -114,7 +126,7 @@ def main() -> None:
             print(f"{label} / {split}: " + ", ".join(f"{k} {m[k]:.4f}" for k, _ in COLUMNS), file=sys.stderr)
     if args.json:
         args.json.write_text(json.dumps(results, indent=2) + "\n")
-    print(table(results, [label for label, _ in models], splits))
+    print(table(results, list(results), splits))
 
 
 if __name__ == "__main__":
