@@ -67,10 +67,12 @@ def evaluate_on(weights: Path, split: str, bf16: bool, at_most: int | None) -> d
 
 
 def table(results: dict, labels: list[str], splits: list[str]) -> str:
-    rows = ["| split | model | " + " | ".join(c for _, c in COLUMNS) + " |",
+    rows = ["| split (pairs) | model | " + " | ".join(c for _, c in COLUMNS) + " |",
             "| --- | --- |" + " --- |" * len(COLUMNS)]
     for split in splits:
         ref = results[labels[0]][split]
+        if any(results[label][split]["images"] != ref["images"] for label in labels):
+            raise SystemExit(f"{split}: the models were evaluated on different numbers of pairs (--limit)")
         for label in labels:
             m = results[label][split]
             cells = []
@@ -79,7 +81,7 @@ def table(results: dict, labels: list[str], splits: list[str]) -> str:
                 if label != labels[0]:
                     cell += f" ({100 * (m[key] / ref[key] - 1):+.0f} %)"
                 cells.append(cell)
-            rows.append(f"| {split} | {label} | " + " | ".join(cells) + " |")
+            rows.append(f"| {split} ({m['images']}) | {label} | " + " | ".join(cells) + " |")
     return "\n".join(rows)
 
 
@@ -115,10 +117,14 @@ def main() -> None:
             missing = [s for s in splits if s not in by_split]
             if missing:
                 raise SystemExit(f"{path}: {label} has no {', '.join(missing)}")
+            if label in results:
+                raise SystemExit(f"{path}: the label {label!r} is there twice")
             results[label] = by_split
     if not results and not models:
         raise SystemExit("no models to compare")
     for label, weights in models:
+        if label in results:
+            raise SystemExit(f"the label {label!r} is there twice")
         results[label] = {}
         for split in splits:
             results[label][split] = evaluate_on(weights, split, args.bf16, args.limit)
