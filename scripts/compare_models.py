@@ -46,13 +46,11 @@ def weights_file(path: Path) -> Path:
     return out
 
 
-def evaluate_on(weights: Path, split: str, bf16: bool, at_most: int | None) -> dict:
+def evaluate_on(model, record: dict, split: str, bf16: bool, at_most: int | None) -> dict:
     import torch
 
-    from sd360_torch.checkpoint import load_weights
     from sd360_torch.config import DEFAULT_WRAP_PAD
-    from sd360_torch.data import StereoPairs
-    from sd360_torch.evaluate import evaluate
+    from sd360_torch.evaluate import evaluate_split
 
     data, name, limit = SPLITS[split]
     if at_most is not None:
@@ -60,10 +58,8 @@ def evaluate_on(weights: Path, split: str, bf16: bool, at_most: int | None) -> d
     folder = ROOT / data
     if not (folder / name).is_dir():
         raise SystemExit(f"{folder / name}: missing (bash scripts/render_photo.sh renders it)")
-    model, record = load_weights(str(weights))
-    device = torch.device("cpu")
-    pairs = StereoPairs(str(folder), name, record["preprocess"], model.cfg.height, limit=limit)
-    return evaluate(model, pairs, device, DEFAULT_WRAP_PAD, bf16, record["baseline"], progress=False)
+    return evaluate_split(model, record, str(folder), name, torch.device("cpu"), DEFAULT_WRAP_PAD,
+                          bf16, limit=limit, progress=False)
 
 
 def table(results: dict, labels: list[str], splits: list[str]) -> str:
@@ -122,12 +118,20 @@ def main() -> None:
             results[label] = by_split
     if not results and not models:
         raise SystemExit("no models to compare")
+    if models:
+        import torch
+
+        from sd360_torch.checkpoint import load_weights
+        from sd360_torch.evaluate import warn_if_emulated_bf16
+
+        warn_if_emulated_bf16(torch.device("cpu"), args.bf16)
     for label, weights in models:
         if label in results:
             raise SystemExit(f"the label {label!r} is there twice")
         results[label] = {}
+        model, record = load_weights(str(weights))  # once per model, not once per split
         for split in splits:
-            results[label][split] = evaluate_on(weights, split, args.bf16, args.limit)
+            results[label][split] = evaluate_on(model, record, split, args.bf16, args.limit)
             m = results[label][split]
             print(f"{label} / {split}: " + ", ".join(f"{k} {m[k]:.4f}" for k, _ in COLUMNS), file=sys.stderr)
     if args.json:

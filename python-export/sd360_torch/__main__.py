@@ -208,16 +208,15 @@ def _cmd_fixtures(args) -> None:
 
 def _cmd_eval(args) -> None:
     from .checkpoint import load_weights
-    from .data import StereoPairs
-    from .evaluate import evaluate, warn_if_emulated_bf16
+    from .evaluate import evaluate_split, warn_if_emulated_bf16
 
     model, record = load_weights(args.weights)
     device = torch.device("cuda" if args.device == "auto" and torch.cuda.is_available() else
                           ("cpu" if args.device == "auto" else args.device))
     warn_if_emulated_bf16(device, args.bf16)
     model.to(device)
-    data = StereoPairs(args.data, args.split, record["preprocess"], model.cfg.height, limit=args.limit)
-    metrics = evaluate(model, data, device, args.wrap_pad, args.bf16, args.baseline or record["baseline"])
+    metrics = evaluate_split(model, record, args.data, args.split, device, args.wrap_pad, args.bf16,
+                             args.baseline, args.limit)
     text = json.dumps({"weights": args.weights, "split": args.split, **metrics}, indent=2)
     if args.json:
         with open(args.json, "w") as f:

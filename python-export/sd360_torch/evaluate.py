@@ -72,3 +72,14 @@ def evaluate(model: SD360Net, dataset, device: torch.device, pad: int = 0, bf16:
         averager.add(image_metrics(disp[0].cpu().numpy(), s["disparity"].numpy(), baseline, MAX_DISP,
                                    valid=s["valid"].numpy() if "valid" in s else None))
     return averager.result()
+
+
+def evaluate_split(model: SD360Net, record: dict, root: str, split: str, device: torch.device,
+                   pad: int, bf16: bool = False, baseline: float | None = None,
+                   limit: int | None = None, progress: bool = True) -> dict[str, float]:
+    """`evaluate` on a split of a dataset folder, read as the weights' record says (its
+    pre-processing; its baseline unless one is given): `eval` and scripts/compare_models.py."""
+    from .data import StereoPairs
+
+    data = StereoPairs(root, split, record["preprocess"], model.cfg.height, limit=limit)
+    return evaluate(model, data, device, pad, bf16, baseline or record["baseline"], progress=progress)
