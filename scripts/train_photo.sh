@@ -24,6 +24,15 @@
 # only (--mix-augment geometry). v2 after 1,250 steps: photographic test -7 % disparity MAE but
 # procedural test +24 %; the shipped model learned those rooms without colour augmentation, and
 # that augmentation on them alone raised their error within 50 steps (issue 17's labelled anchor).
+#
+# Recipe v4 (runs/photo256-v4, the default; RECIPE=v3 runs v3): v3 with half the samples procedural
+# (MIX_TRAIN=2000 with PHOTO_TRAIN=2000), the BatchNorm statistics frozen (--freeze-bn: the
+# function trained is the one evaluated, and an imported ONNX starts exactly as shipped) and a
+# moving average of the weights (--ema-decay 0.998) as the deliverable. v3's procedural regression
+# is in the weights, not in the BN running statistics (a momentum-0.1 average of the last ~10
+# batches of two crops): re-estimating them over 600 training crops left v3's step 1250 at 0.383 deg
+# procedural validation (0.384; shipped 0.323), photographic 0.754 (0.754).
+# INIT overrides the starting weights (default: the shipped model).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 budget=${1:-7000}   # seconds of training in this invocation
@@ -40,15 +49,21 @@ have=$( (find data/synth256/train/image_up -name '*.png' 2>/dev/null || true) | 
 if [ "$have" -lt "$mix_count" ]; then
   target/release/sd360 synth --out data/synth256 --split train --count "$mix_count" --height 256 --seed 2026
 fi
-init=../models/sd360-default.onnx
-if [ -f runs/photo256/best.pt ]; then init=../runs/photo256/best.pt; fi
+recipe=${RECIPE:-v4}
+case "$recipe" in
+  v3) out=runs/photo256-mix3; extra=(); init=../models/sd360-default.onnx
+      if [ -f runs/photo256/best.pt ]; then init=../runs/photo256/best.pt; fi ;;
+  v4) out=runs/photo256-v4; extra=(--freeze-bn --ema-decay "${EMA_DECAY:-0.998}"); init=../models/sd360-default.onnx ;;
+  *) echo "RECIPE must be v3 or v4, not $recipe" >&2; exit 2 ;;
+esac
+init=${INIT:-$init}
 mkdir -p runs
 bf16=$(bash scripts/bf16_flag.sh)  # bfloat16 only where it is native
 cd python-export
 PYTHONPATH=. ../.venv/bin/python -m sd360_torch --threads "$threads" train --data "../$data" \
-  --out ../runs/photo256-mix3 \
+  --out "../$out" "${extra[@]}" \
   --mix-data ../data/synth256 --mix-limit "$mix_count" --mix-augment geometry \
-  --dataset-name "sd360-synth photographic v3, 256x512, seed 2027, $train_count rooms + $mix_count procedural rooms (seed 2026, flips and rolls only)" \
+  --dataset-name "sd360-synth photographic $recipe, 256x512, seed 2027, $train_count rooms + $mix_count procedural rooms (seed 2026, flips and rolls only)" \
   --init-weights "$init" \
   --height 256 --crop-width 128 --batch-size 2 $bf16 --workers 1 \
   --epochs 10 --lr 1e-4 --lr-decayed 1e-5 --lr-decay-epoch 8 --total-steps 20000 \

@@ -53,6 +53,10 @@ TRAIN_HELP = {
     "baseline": "camera baseline in metres (train: for the depth metrics; adapt: recorded in the adapted "
                 "model, which turns disparity into depth with it)",
     "sync_bn": "SyncBatchNorm across DistributedDataParallel ranks",
+    "freeze_bn": "keep every BatchNorm in eval mode while training: the starting model's statistics, "
+                 "not those of small batches (fine-tunes; an imported ONNX's folded BNs stay exact)",
+    "ema_decay": "keep a moving average of the weights with this decay per step (e.g. 0.998); "
+                 "validation, best.pt and the checkpoint's weights are the average (0: off)",
     "augment": "all training augmentation (the --aug-* flags); validation is never augmented",
     "progress": "tqdm progress bars",
     # Augment (augment.py), as --aug-<field>

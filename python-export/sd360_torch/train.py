@@ -15,6 +15,7 @@ the reference's 1-based loop learned it from its epoch 50, i.e. after 49).
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import os
@@ -85,6 +86,8 @@ class TrainConfig:
     init_calibration_samples: int = 16  # see _init_from: statistics for BNs an ONNX export folded
     baseline: float = DEFAULT_BASELINE_M
     sync_bn: bool = False
+    freeze_bn: bool = False  # BatchNorm statistics fixed while training (see train_step)
+    ema_decay: float = 0.0  # 0: off; else validation, best.pt and every weights record use the EMA
     progress: bool = True
 
 
@@ -163,7 +166,9 @@ class Trainer:
         self.best = {"metric": cfg.best_metric, "value": None, "epoch": None, "step": None, "metrics": None}
         self.last_val: dict | None = None
         self.init_source: dict | None = None  # what init_weights was, once and for all resumptions
+        self._raw_state: dict | None = None  # last.pt's training weights where they differ from its record
         self.resumed_from = self._resume()
+        self.ema = self._make_ema()
 
         self.net = self.model
         if self.world > 1:
@@ -196,6 +201,7 @@ class Trainer:
         if last.exists():
             ck = torch.load(last, map_location="cpu", weights_only=False)
             self._load_model_state(ck["weights"])
+            self._raw_state = ck.get("raw_model")
             self.optimizer.load_state_dict(ck["optimizer"])
             for k in ("epoch", "step_in_epoch", "global_step", "samples_seen", "best", "last_val"):
                 setattr(self, k, ck[k])
@@ -216,6 +222,42 @@ class Trainer:
             self.init_source = self._init_from(Path(self.cfg.init_weights))
             return self.cfg.init_weights
         return None
+
+    def _make_ema(self) -> SD360Net | None:
+        """The moving average of the weights, from last.pt's record (itself the average) when
+        resuming; the training weights then come from its `raw_model`.
+
+        Why: fine-tuning at batch 2 and 1e-4, the weights wander; in recipe v3 the procedural
+        validation swung by a fifth from one checkpoint to the next (issue 16). An average over the
+        last ~1/(1 - decay) steps is what a checkpoint of a noisy run should ship."""
+        raw, self._raw_state = self._raw_state, None
+        if not self.cfg.ema_decay:
+            if raw is not None:  # the run had an EMA and goes on without it: train on, from the raw weights
+                self.model.load_state_dict(raw)
+            return None
+        if not 0.0 < self.cfg.ema_decay < 1.0:
+            raise ValueError(f"--ema-decay must be in (0, 1), got {self.cfg.ema_decay}")
+        ema = copy.deepcopy(self.model)
+        ema.requires_grad_(False)
+        if raw is not None:
+            self.model.load_state_dict(raw)
+        return ema
+
+    @torch.no_grad()
+    def _update_ema(self) -> None:
+        d = self.cfg.ema_decay
+        for e, p in zip(self.ema.parameters(), self.model.parameters()):
+            e.lerp_(p.detach(), 1.0 - d)
+        for e, b in zip(self.ema.buffers(), self.model.buffers()):
+            if e.dtype.is_floating_point:
+                e.lerp_(b, 1.0 - d)
+            else:
+                e.copy_(b)
+
+    def _freeze_batchnorm(self) -> None:
+        for m in self.model.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
 
     def _init_from(self, path: Path) -> dict:
         """Load a weights file or an exported ONNX model; what to record about it.
@@ -241,6 +283,8 @@ class Trainer:
         provenance = record.get("provenance") or {}
         imported_from = provenance.get("imported_from") or {}
         folded = [] if imported_from.get("batchnorm_calibrated") else list(imported_from.get("folded_batchnorm", []))
+        if self.cfg.freeze_bn:
+            folded = []  # frozen BNs only ever run as in eval mode, where the folded ones are exact
         used = self._calibrate_batchnorm(folded) if folded else 0
         return {"file": str(path), "sha256": file_sha256(path), "format": "onnx" if is_onnx else "weights",
                 "folded_batchnorm": len(folded), "calibration_samples": used, "provenance": provenance}
@@ -286,6 +330,11 @@ class Trainer:
     def train_step(self, batch: dict, epoch: int) -> float:
         """One optimiser step; the LCV filter is held fixed while its epoch is frozen."""
         self.net.train()
+        if self.cfg.freeze_bn:
+            # Batches of two crops give poor batch statistics, and the running statistics, a
+            # momentum-0.1 average of the last few batches, became whatever those batches held
+            # (issue 16, recipe v3); frozen, they stay the starting model's; γ and β still learn.
+            self._freeze_batchnorm()
         for g in self.optimizer.param_groups:
             g["lr"] = self.lr_at(epoch)
         top, bottom, polar, gt, valid = (batch[k].to(self.device, non_blocking=True)
@@ -300,6 +349,8 @@ class Trainer:
             # reduced parameters fixed; Adam skips a parameter without a gradient entirely.
             self.model.lcv.weight.grad = None
         self.optimizer.step()
+        if self.ema is not None:
+            self._update_ema()
         self.global_step += 1
         self.samples_seen += top.shape[0] * self.world
         return float(loss.detach())
@@ -338,18 +389,29 @@ class Trainer:
             "best": self.best,
             "torch": torch.__version__,
             "seed": c.seed,
+            "freeze_bn": c.freeze_bn,
+            "ema_decay": c.ema_decay or None,
             "init_weights": self.init_source,
         }
 
+    @property
+    def deliverable(self) -> SD360Net:
+        """The weights that are validated and saved: the moving average where there is one."""
+        return self.ema if self.ema is not None else self.model
+
     def weights(self) -> dict:
-        return weights_record(self.model, self.cfg.preprocess, self.trained_hw, self.cfg.baseline,
+        return weights_record(self.deliverable, self.cfg.preprocess, self.trained_hw, self.cfg.baseline,
                               self.provenance())
 
     def save_checkpoint(self) -> None:
         if not self.main:
             return
+        extra = {}
+        if self.ema is not None:
+            extra["raw_model"] = {k: v.detach().cpu() for k, v in self.model.state_dict().items()}
         atomic_save({
             "weights": self.weights(),
+            **extra,
             "optimizer": self.optimizer.state_dict(),
             "epoch": self.epoch,
             "step_in_epoch": self.step_in_epoch,
@@ -367,7 +429,7 @@ class Trainer:
         metrics = None
         if self.main:
             t0 = time.time()
-            metrics = evaluate(self.model, self.val_set, self.device, self.cfg.val_wrap_pad,
+            metrics = evaluate(self.deliverable, self.val_set, self.device, self.cfg.val_wrap_pad,
                                self.cfg.bf16, self.cfg.baseline, progress=self.cfg.progress)
             self.last_val = metrics
             self.log({"event": "val", **metrics, "seconds": time.time() - t0})

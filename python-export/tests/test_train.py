@@ -214,3 +214,55 @@ def test_bf16_where_the_cpu_emulates_it_is_warned_about(data, tmp_path, monkeypa
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Trainer(config(data, tmp_path / "native", bf16=True))
+
+
+def batchnorms(model):
+    return [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+
+
+def test_frozen_batchnorm_keeps_its_statistics_and_learns_its_affine(data, tmp_path):
+    for freeze in (False, True):
+        t = Trainer(config(data, tmp_path / f"run{freeze}", freeze_bn=freeze, val_split=None))
+        bns = batchnorms(t.model)
+        stats0 = [(m.running_mean.clone(), m.running_var.clone()) for m in bns]
+        gamma0 = [m.weight.detach().clone() for m in bns]
+        t.train_step(batch(t), 0)
+        moved = sum(not torch.equal(m.running_mean, s[0]) for m, s in zip(bns, stats0))
+        assert (moved == 0) if freeze else (moved == len(bns)), (freeze, moved)
+        assert all(not torch.equal(m.weight.detach(), g) for m, g in zip(bns, gamma0))
+        assert t.model.training  # only the BNs are in eval mode
+        assert t.weights()["provenance"]["freeze_bn"] is freeze
+
+
+def test_ema_is_the_average_that_is_validated_saved_and_resumed(data, tmp_path):
+    run = tmp_path / "run"
+    d = 0.5
+    t = Trainer(config(data, run, ema_decay=d, max_steps=2, val_split=None))
+    p0 = t.model.feature.project.weight.detach().clone()
+    b = batch(t)
+    t.train_step(b, 1)
+    p1 = t.model.feature.project.weight.detach().clone()
+    t.train_step(b, 1)
+    p2 = t.model.feature.project.weight.detach().clone()
+    expected = d * (d * p0 + (1 - d) * p1) + (1 - d) * p2
+    assert torch.allclose(t.ema.feature.project.weight, expected, atol=1e-7)
+    assert not torch.allclose(t.ema.feature.project.weight, p2, atol=1e-4)
+    assert torch.equal(t.weights()["model"]["feature.project.weight"], t.ema.feature.project.weight)
+
+    # A checkpointed run goes on with both the average and the training weights, exactly.
+    straight = Trainer(config(data, tmp_path / "straight", ema_decay=d, max_steps=4))
+    straight.fit()
+    Trainer(config(data, run, ema_decay=d, max_steps=2)).fit()
+    resumed = Trainer(config(data, run, ema_decay=d, max_steps=2))
+    resumed.fit()
+    assert resumed.global_step == straight.global_step == 4
+    for a, b_ in ((resumed.model, straight.model), (resumed.ema, straight.ema)):
+        for (k, x), y in zip(a.state_dict().items(), b_.state_dict().values()):
+            assert torch.allclose(x.float(), y.float(), atol=1e-6), k
+    ck = torch.load(run / "last.pt", weights_only=False)
+    assert torch.equal(ck["weights"]["model"]["feature.project.weight"], resumed.ema.feature.project.weight)
+    assert torch.equal(ck["raw_model"]["feature.project.weight"], resumed.model.feature.project.weight)
+    best, record = load_weights(run / "best.pt")  # the validation after epoch 0 judged the average
+    assert record["provenance"]["ema_decay"] == d
+    with pytest.raises(ValueError, match="ema-decay"):
+        Trainer(config(data, tmp_path / "bad", ema_decay=1.0))
