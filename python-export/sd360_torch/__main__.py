@@ -1,4 +1,4 @@
-"""Command line: python -m sd360_torch {train,adapt,export,import-onnx,convert,fixtures,eval,bench} --help."""
+"""Command line: python -m sd360_torch {train,adapt,interpolate,export,import-onnx,convert,fixtures,eval,bench} --help."""
 
 from __future__ import annotations
 
@@ -151,6 +151,16 @@ def _cmd_train(args) -> None:
         print(json.dumps(summary))
 
 
+def _cmd_interpolate(args) -> None:
+    from .interpolate import InterpolateError, interpolate_files
+
+    try:
+        interpolate_files(args.base, args.tuned, args.alpha, args.out)
+    except InterpolateError as e:
+        sys.exit(f"error: {args.base} / {args.tuned}: {e}")
+    print(f"wrote {args.out}: {1 - args.alpha:g} x {args.base} + {args.alpha:g} x {args.tuned}")
+
+
 def _cmd_export(args) -> None:
     from .export import export_weights
 
@@ -261,6 +271,13 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train (resumes an existing --out)")
     _add_dataclass_arguments(t, TrainConfig)
     t.set_defaults(func=_cmd_train)
+
+    w = sub.add_parser("interpolate", help="weights between a fine-tune and its start (WiSE-FT)")
+    w.add_argument("--base", required=True, help="the weights or .onnx the fine-tune started from")
+    w.add_argument("--tuned", required=True, help="the fine-tuned weights (best.pt, last.pt, a weights file)")
+    w.add_argument("--alpha", type=float, required=True, help="0: the base, 1: the fine-tune")
+    w.add_argument("--out", required=True, help="weights file to write (.pt)")
+    w.set_defaults(func=_cmd_interpolate)
 
     def size_args(q):
         q.add_argument("--height", type=int, help="export rows (default: the trained height)")
