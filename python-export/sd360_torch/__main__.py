@@ -152,11 +152,11 @@ def _cmd_train(args) -> None:
 
 
 def _cmd_interpolate(args) -> None:
-    from .interpolate import InterpolateError, interpolate_files
+    from .interpolate import interpolate_files
 
     try:
         interpolate_files(args.base, args.tuned, args.alpha, args.out)
-    except InterpolateError as e:
+    except ValueError as e:  # InterpolateError, an unreadable weights file, OnnxImportError
         sys.exit(f"error: {args.base} / {args.tuned}: {e}")
     print(f"wrote {args.out}: {1 - args.alpha:g} x {args.base} + {args.alpha:g} x {args.tuned}")
 

@@ -50,14 +50,20 @@ def weights_record(model: SD360Net, preprocess: str, trained_hw: tuple[int, int]
     }
 
 
-def load_weights(path: str | Path, map_location: str = "cpu") -> tuple[SD360Net, dict]:
-    """Model (eval mode) and the record's other fields from a weights file or a checkpoint."""
+def read_weights_record(path: str | Path, map_location: str = "cpu") -> dict:
+    """The weights record of a weights file, or of a training checkpoint (its `weights`)."""
     record = torch.load(path, map_location=map_location, weights_only=False)
     if isinstance(record, dict) and "weights" in record:  # a training checkpoint
         record = record["weights"]
     if not isinstance(record, dict) or record.get("format") != WEIGHTS_FORMAT:
         raise ValueError(f"{path} is not an sd360 weights file or checkpoint (for a reference "
                          "checkpoint.tar use `python -m sd360_torch convert`)")
+    return record
+
+
+def load_weights(path: str | Path, map_location: str = "cpu") -> tuple[SD360Net, dict]:
+    """Model (eval mode) and the record's other fields from a weights file or a checkpoint."""
+    record = read_weights_record(path, map_location)
     model = SD360Net(ModelConfig.from_dict(record["config"]))
     model.load_state_dict(record["model"])
     model.eval()

@@ -24,7 +24,7 @@ from pathlib import Path
 
 import torch
 
-from .checkpoint import WEIGHTS_FORMAT, atomic_save
+from .checkpoint import atomic_save, read_weights_record
 
 
 class InterpolateError(ValueError):
@@ -38,12 +38,7 @@ def read_record(path: str | Path) -> dict:
         from .import_onnx import import_onnx
 
         return import_onnx(path).weights_record(path)
-    record = torch.load(path, map_location="cpu", weights_only=False)
-    if isinstance(record, dict) and "weights" in record:
-        record = record["weights"]
-    if not isinstance(record, dict) or record.get("format") != WEIGHTS_FORMAT:
-        raise InterpolateError(f"{path}: not an sd360 weights file, checkpoint or exported model")
-    return record
+    return read_weights_record(path)
 
 
 def check_pair(base_path: str | Path, base: dict, tuned: dict) -> None:
