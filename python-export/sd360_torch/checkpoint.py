@@ -9,6 +9,7 @@ Both are written to a temporary file and renamed, so a killed run never leaves a
 from __future__ import annotations
 
 import os
+import pickle
 import tempfile
 from pathlib import Path
 
@@ -52,7 +53,10 @@ def weights_record(model: SD360Net, preprocess: str, trained_hw: tuple[int, int]
 
 def read_weights_record(path: str | Path, map_location: str = "cpu") -> dict:
     """The weights record of a weights file, or of a training checkpoint (its `weights`)."""
-    record = torch.load(path, map_location=map_location, weights_only=False)
+    try:
+        record = torch.load(path, map_location=map_location, weights_only=False)
+    except (pickle.UnpicklingError, EOFError, RuntimeError) as e:  # not a torch file, or a torn one
+        raise ValueError(f"{path} is not an sd360 weights file or checkpoint: {e}") from e
     if isinstance(record, dict) and "weights" in record:  # a training checkpoint
         record = record["weights"]
     if not isinstance(record, dict) or record.get("format") != WEIGHTS_FORMAT:

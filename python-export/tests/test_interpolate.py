@@ -56,3 +56,12 @@ def test_only_a_fine_tune_and_its_own_start(data, tmp_path):
     with pytest.raises(InterpolateError, match="alpha"):
         interpolate_files(base, tuned, 1.5, tmp_path / "x.pt")
     assert not (tmp_path / "x.pt").exists()
+
+
+def test_a_file_that_is_not_weights_is_an_error_naming_it(tmp_path):
+    junk = tmp_path / "notes.pt"
+    junk.write_text("# not a weights file\n")
+    base = start_weights(tmp_path)
+    with pytest.raises(ValueError, match="notes.pt is not an sd360 weights file"):
+        interpolate_files(base, junk, 0.5, tmp_path / "x.pt")
+    assert not (tmp_path / "x.pt").exists()
