@@ -148,8 +148,9 @@ pub struct RunArgs {
     /// Where the network runs: auto = our GPU kernels on a hardware GPU, else the CPU.
     #[arg(long, value_enum, default_value_t = BackendArg::Auto)]
     pub backend: BackendArg,
-    /// Number format of the CPU's Winograd products: fp32, or bf16 with fp32 sums (CPUs with
-    /// AVX512-BF16: the network about 0.8x fp32's time). auto = bf16 for the built-in model on
+    /// Number format of the CPU's Winograd products: fp32, or bf16 with fp32 sums on the 2-D
+    /// layers, where it is the faster (CPUs with AVX512-BF16: the network about 0.8x fp32's
+    /// time; the 3-D layers stay on fp32 F(4, 3), faster there). auto = bf16 for the built-in model on
     /// such CPUs (measured within our accuracy bar, see the README), fp32 for model files.
     #[arg(long, value_enum, default_value_t = PrecisionArg::Auto)]
     pub precision: PrecisionArg,
@@ -504,10 +505,13 @@ pub enum BenchBackend {
     Cpu,
     /// `cpu` with sd360's AVX2 kernels even where the CPU has AVX-512 (what CPUs without it get).
     CpuAvx2,
-    /// `cpu` with every convolution on sd360's direct kernel, none as Winograd F(2, 3) (what
-    /// Winograd gains).
+    /// `cpu` with every convolution on sd360's direct kernel, none as Winograd (what Winograd
+    /// gains).
     CpuDirect,
-    /// `cpu` with the Winograd products in bf16 (`--precision bf16`; CPUs with AVX512-BF16).
+    /// `cpu` with Winograd F(2, 3) on every axis, no F(4, 3) (what the larger tiles gain).
+    CpuF2,
+    /// `cpu` with bf16 products where they are faster (`--precision bf16`; CPUs with
+    /// AVX512-BF16): the 2-D layers on F(2, 3) in bf16, the 3-D ones on F(4, 3) in fp32.
     CpuBf16,
     /// tract on the CPU with sd360's graph rewrites but tract's own convolutions (what the
     /// kernel gains).

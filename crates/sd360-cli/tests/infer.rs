@@ -57,7 +57,7 @@ fn fixture_model_through_the_cli_matches_pytorch_on_the_cpu() {
     assert!(stderr.contains("running on tract"), "{stderr}");
     // on a CPU with our kernels, the 3x3(x3) convolutions run as Winograd unless asked not to
     let vector = sd360_core::backend::tract::Isa::detect().is_vector();
-    assert_eq!(stderr.contains("Winograd F(2, 3) where it applies"), vector, "{stderr}");
+    assert_eq!(stderr.contains("Winograd F(4, 3) on planes and rows where it applies"), vector, "{stderr}");
     let (q999, stderr) = fixture_through_the_cli("cpu-direct");
     assert!(q999 < 1e-3, "direct kernel: 99.9 % quantile {q999}");
     assert!(stderr.contains("running on tract") && !stderr.contains("Winograd"), "{stderr}");
@@ -65,7 +65,7 @@ fn fixture_model_through_the_cli_matches_pytorch_on_the_cpu() {
 
 /// `--precision bf16` runs the Winograd products in bf16 where the CPU has AVX512-BF16, says so,
 /// and elsewhere fails before writing anything; it is refused for the GPU. (Model files get fp32
-/// under `auto`: the test above sees "Winograd F(2, 3) where it applies" without bf16.)
+/// under `auto`: the test above sees fp32 Winograd without bf16.)
 #[test]
 fn precision_bf16_runs_where_the_cpu_has_it() {
     let dir = tempfile::tempdir().unwrap();
@@ -76,7 +76,7 @@ fn precision_bf16_runs_where_the_cpu_has_it() {
     };
     let (ok, stderr) = run("cpu");
     if sd360_core::backend::tract::bf16_available() {
-        assert!(ok && stderr.contains("Winograd F(2, 3) with bf16 products where it applies"), "{stderr}");
+        assert!(ok && stderr.contains("F(2, 3) with bf16 products on the 2-D ones where it applies"), "{stderr}");
         let got = maps::read_map(&disp, MapKind::Disparity).unwrap();
         assert!(got.data.iter().all(|v| v.is_finite()));
         std::fs::remove_file(&disp).unwrap();

@@ -4,7 +4,7 @@
 mod common;
 
 use common::{cost_diff, disparity_diff, fixture, fixture_input, npy_vec};
-use sd360_core::backend::tract::{precision, Isa, Precision, TractBackend, TractOptions};
+use sd360_core::backend::tract::{precision, Isa, Precision, Tiles, TractBackend, TractOptions};
 use sd360_core::backend::Backend;
 use sd360_core::model::Model;
 
@@ -35,14 +35,14 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
         let out = b.run(&input).unwrap();
         (b.rewrites().to_vec(), b.describe(), out)
     };
-    let (plain_notes, plain_name, plain) = run(false, None, false);
+    let (plain_notes, plain_name, plain) = run(false, None, None);
     assert!(plain_notes.is_empty() && plain_name.contains("plain graph"), "{plain_name}");
     // tract's convolutions, and ours on every vector instruction set this CPU has (CI: AVX-512
     // and AVX2)
-    // and ours with and without Winograd
-    let mut kernels = vec![(None, false)];
+    // and ours without Winograd, with F(2, 3) tiles only and with the chosen ones (F(4, 3))
+    let mut kernels = vec![(None, None)];
     for isa in Isa::supported().into_iter().filter(|i| i.is_vector()) {
-        kernels.extend([(Some(isa), false), (Some(isa), true)]);
+        kernels.extend([(Some(isa), None), (Some(isa), Some(Tiles::F2)), (Some(isa), Some(Tiles::Chosen))]);
     }
     for (kernel, winograd) in kernels {
         let own_kernel = kernel.is_some();
@@ -58,20 +58,25 @@ fn graph_rewrites_fire_on_the_export_and_are_exact() {
             assert!(note.contains(&format!("sd360's {isa} kernel")), "{notes:?}");
             // the tiny model's 3x3(x3) convolutions of 8 or more output channels: 33 undilated
             // and 4 at dilation 2 (as phases; the ASPP's at 6-24 stay direct)
-            let count = if winograd { " 37 of them as Winograd" } else { " 0 of them as Winograd" };
+            let count = match winograd {
+                Some(Tiles::F2) => " 37 of them as Winograd F(2, 3)",
+                Some(Tiles::Chosen) => " 37 of them as Winograd F(4, 3) on planes and rows",
+                None => " 0 of them as Winograd",
+            };
             assert!(note.contains(count), "{note}");
         }
         let expected = if own_kernel { "5 exact graph rewrites" } else { "4 exact graph rewrites" };
         assert!(name.contains(expected), "{name}");
         let kernels = kernel.map_or_else(|| "tract's convolutions".to_string(), |isa| format!("sd360's {isa} kernels"));
-        assert!(name.ends_with(&kernels) != winograd, "{name}");
-        assert_eq!(name.ends_with("Winograd F(2, 3) where it applies"), winograd, "{name}");
+        assert!(name.ends_with(&kernels) != winograd.is_some(), "{name}");
+        assert_eq!(name.ends_with("Winograd F(2, 3) where it applies"), winograd == Some(Tiles::F2), "{name}");
+        assert_eq!(name.ends_with("Winograd F(4, 3) on planes and rows where it applies"), winograd == Some(Tiles::Chosen), "{name}");
         // Exact rewrites: only the order of the sums changes (the cost-volume split sums kernel
         // taps before multiplying: cost 2.7e-6, disparity 99.9 % 1.4e-4 deg on tract's
         // convolutions, 4.7e-6 and 3.1e-4 deg on ours; a wrong tap set gives 0.36 and 23 deg).
         let (cmax, c999) = cost_diff(&rewritten.cost, &plain.cost);
         let (dmax, d999, d50) = disparity_diff(&rewritten.disparity, &plain.disparity);
-        eprintln!("rewritten (kernel: {kernel:?}, winograd {winograd}) vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
+        eprintln!("rewritten (kernel: {kernel:?}, winograd {winograd:?}) vs plain graph: cost rel diff max {cmax:.2e}, 99.9% {c999:.2e}; disparity (deg) diff max {dmax:.2e}, 99.9% {d999:.2e}, median {d50:.2e}");
         assert!(cmax < 1e-5, "cost differs by {cmax:.2e} of its range");
         assert!(d999 < 5e-4 && dmax < 2e-3, "disparity differs: max {dmax:.2e}, 99.9% {d999:.2e} deg");
         // And against PyTorch, as the plain graph is.
@@ -93,8 +98,9 @@ fn bf16_products_stay_near_fp32_on_the_fixture() {
         return;
     }
     let mut bf16 = TractBackend::with_options(&model, &options(Precision::Bf16)).unwrap();
-    assert!(bf16.describe().ends_with("Winograd F(2, 3) with bf16 products where it applies"), "{}", bf16.describe());
-    assert!(bf16.rewrites().iter().any(|n| n.contains("as Winograd F(2, 3) with bf16 products")), "{:?}", bf16.rewrites());
+    let how = "Winograd F(4, 3) on the 3-D layers' planes and rows, F(2, 3) with bf16 products on the 2-D ones";
+    assert!(bf16.describe().ends_with(&format!("{how} where it applies")), "{}", bf16.describe());
+    assert!(bf16.rewrites().iter().any(|n| n.contains(&format!("as {how}"))), "{:?}", bf16.rewrites());
     let got = bf16.run(&input).unwrap();
     let fp32 = TractBackend::with_options(&model, &options(Precision::Fp32)).unwrap().run(&input).unwrap();
     for (what, want_cost, want_disparity) in [("fp32 Winograd", fp32.cost.clone(), fp32.disparity.clone()), ("PyTorch", npy_vec("cost.npy"), npy_vec("disparity.npy"))] {

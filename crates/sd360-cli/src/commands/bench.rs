@@ -50,7 +50,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     }
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
+        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuF2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
         BenchBackend::Sgm => unreachable!("handled above"),
@@ -187,18 +187,23 @@ fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Resul
 }
 
 /// `cpu` is tract with our graph rewrites and kernels, `cpu-avx2` the same on the AVX2 kernels,
-/// `cpu-direct` without Winograd, `cpu-bf16` with its products in bf16, `cpu-tract-conv` the
+/// `cpu-f2` with F(2, 3) tiles only, `cpu-direct` without Winograd, `cpu-bf16` with its products in bf16, `cpu-tract-conv` the
 /// rewrites on tract's convolutions,
 /// `cpu-plain` the export as it is.
 fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
-    use backend::tract::{Isa, Precision, TractOptions};
+    use backend::tract::{Isa, Precision, Tiles, TractOptions};
     let kernel = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuDirect | BenchBackend::CpuBf16 => TractOptions::default().kernel,
+        BenchBackend::Cpu | BenchBackend::CpuF2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 => TractOptions::default().kernel,
         BenchBackend::CpuAvx2 => Some(Isa::Avx2),
         _ => None,
     };
     let precision = if a.backend == BenchBackend::CpuBf16 { Precision::Bf16 } else { Precision::Fp32 };
-    TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain, kernel, winograd: a.backend != BenchBackend::CpuDirect, precision }
+    let winograd = match a.backend {
+        BenchBackend::CpuDirect => None,
+        BenchBackend::CpuF2 => Some(Tiles::F2),
+        _ => Some(Tiles::Chosen),
+    };
+    TractOptions { threads: a.threads, rewrite: a.backend != BenchBackend::CpuPlain, kernel, winograd, precision }
 }
 
 /// One more run of a freshly planned tract backend (after the memory peaks were read), timing
@@ -304,6 +309,7 @@ fn backend_name(b: BenchBackend) -> &'static str {
         BenchBackend::Cpu => "cpu",
         BenchBackend::CpuAvx2 => "cpu-avx2",
         BenchBackend::CpuDirect => "cpu-direct",
+        BenchBackend::CpuF2 => "cpu-f2",
         BenchBackend::CpuBf16 => "cpu-bf16",
         BenchBackend::CpuTractConv => "cpu-tract-conv",
         BenchBackend::CpuPlain => "cpu-plain",

@@ -36,8 +36,8 @@ pub enum Choice {
     Gpu,
     /// tract on the CPU.
     Cpu,
-    /// tract on the CPU with every convolution on sd360's direct kernel, none as Winograd
-    /// F(2, 3): the reference the faster path is compared with.
+    /// tract on the CPU with every convolution on sd360's direct kernel, none as Winograd: the
+    /// reference the faster paths are compared with.
     CpuDirect,
 }
 
@@ -70,7 +70,7 @@ pub fn open(model: &crate::model::Model, choice: Choice, threads: usize, precisi
     }
     #[cfg(feature = "tract")]
     {
-        let options = tract::TractOptions { threads, winograd: choice != Choice::CpuDirect, precision, ..Default::default() };
+        let options = tract::TractOptions { threads, winograd: (choice != Choice::CpuDirect).then_some(tract::Tiles::Chosen), precision, ..Default::default() };
         Ok((Box::new(tract::TractBackend::with_options(model, &options)?), None))
     }
     #[cfg(not(feature = "tract"))]

@@ -23,7 +23,7 @@ use tract_onnx::tract_hir::internal::*;
 use super::direct_conv_kernel::{DirectConv, DirectDeconv, MAX_PLANE_TAPS, MAX_ROW_TAPS};
 use super::isa::Isa;
 use super::precision::Precision;
-use super::winograd::Winograd;
+use super::winograd::{Tiles, Winograd};
 use super::graph::{attr, attr_float, attr_int, attr_ints, attr_string, initializer_f32, node, single_use};
 use super::patterns::{deconv_3x3x3_stride_2, Deconv3};
 
@@ -43,7 +43,7 @@ pub fn register(onnx: &mut tract_onnx::model::Onnx) {
 /// on `isa` (a vector one: elsewhere tract's convolution is faster than the portable loops);
 /// returns how many, and how many of them run as Winograd convolutions (`winograd`: those that
 /// [`Winograd::fits`], recorded in the node's `algorithm` attribute).
-pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa, winograd: bool, precision: Precision) -> (usize, usize) {
+pub fn direct_convs(g: &mut pb::GraphProto, isa: Isa, winograd: Option<Tiles>, precision: Precision) -> (usize, usize) {
     let n = replace_nodes(g, |g, i| fuse(g, i, winograd, precision), isa);
     let w = g.node.iter().filter(|nd| nd.op_type == OP_TYPE && algorithm(nd).ok() == Some(WINOGRAD)).count();
     (n, w)
@@ -109,7 +109,7 @@ struct Fused {
     node: pb::NodeProto,
 }
 
-fn fuse(g: &pb::GraphProto, i: usize, winograd: bool, precision: Precision) -> Option<Fused> {
+fn fuse(g: &pb::GraphProto, i: usize, winograd: Option<Tiles>, precision: Precision) -> Option<Fused> {
     let nd = &g.node[i];
     if nd.op_type != "Conv" || nd.input.len() < 2 || nd.output.len() != 1 {
         return None;
@@ -154,11 +154,15 @@ fn fuse(g: &pb::GraphProto, i: usize, winograd: bool, precision: Precision) -> O
         attr_float("weight", &weight),
         attr_float("bias", &bias),
     ];
-    // The cost model: F(2, 3) needs 8/27 (2-D 4/9) of the products wherever it applies; the
-    // 1-channel heads, which fill a fraction of the product's channel block, and dilations above
-    // `winograd::MAX_DILATION` (phases too small for the tiles) stay direct.
-    if winograd && Winograd::fits(c_out, kernel, pad_begin, pad_end, dilation, stride) {
+    // The cost model: F(2, 3) needs 8/27 (2-D 4/9) of the products wherever it applies, F(4, 3)
+    // fewer (`Tiles::choose`); the 1-channel heads, which fill a fraction of the product's
+    // channel block, and dilations above `winograd::MAX_DILATION` (phases too small for the
+    // tiles) stay direct.
+    let winograd = winograd.filter(|_| Winograd::fits(c_out, kernel, pad_begin, pad_end, dilation, stride));
+    if let Some(tiles) = winograd {
+        let (tile, precision) = tiles.choose(kernel[0] == 3, precision);
         attrs.push(attr_string("algorithm", WINOGRAD));
+        attrs.push(attr_ints("tile", &as_i64(&tile)));
         if precision != Precision::Fp32 {
             attrs.push(attr_string("precision", precision.name()));
         }
@@ -269,7 +273,9 @@ fn build(_ctx: &ParsingContext, nd: &pb::NodeProto) -> TractResult<(Box<dyn Infe
             let s = [stride[0], stride[1], stride[2]];
             ensure!(Winograd::fits(wdims[0], kernel, p0, p1, [dilation[0], dilation[1], dilation[2]], s), "{OP_TYPE} {}: Winograd for a convolution it does not compute", nd.name);
             let precision: Precision = nd.get_attr_opt::<&str>("precision")?.unwrap_or("fp32").parse().map_err(|m: String| format_err!("{OP_TYPE} {}: {m}", nd.name))?;
-            let conv = Winograd::new(nd.get_attr_slice::<f32>("weight")?, wdims[0], wdims[1], kernel[0] == 3, bias, scale, shift, relu)
+            let tile: Vec<usize> = nd.get_attr_vec("tile")?;
+            let tile = <[usize; 2]>::try_from(tile).map_err(|t| format_err!("{OP_TYPE} {}: tile {t:?} is not [planes, rows]", nd.name))?;
+            let conv = Winograd::new(nd.get_attr_slice::<f32>("weight")?, wdims[0], wdims[1], kernel[0] == 3, tile, bias, scale, shift, relu)
                 .and_then(|c| c.dilated(dilation[1]))
                 .and_then(|c| c.with_isa(isa))
                 .and_then(|c| c.with_precision(precision))
@@ -450,7 +456,8 @@ impl Op for DirectConvOp {
             Kernel::Deconv(d) => format!("{}->{} transposed, stride 2, output padding {:?}", d.c_in, d.c_out, d.output_padding),
             Kernel::Winograd(c) => {
                 let phases = if c.dilation > 1 { format!(", dilation {0} as {0}x{0} phases", c.dilation) } else { String::new() };
-                format!("{}->{} kernel {} Winograd F(2, 3){phases}, {} products, relu {}", c.c_in, c.c_out, if c.three_d { "3x3x3" } else { "3x3" }, c.precision(), c.relu)
+                let tile = if c.three_d { format!("F({}x{}x2, 3)", c.tile[0], c.tile[1]) } else { format!("F({}x2, 3)", c.tile[1]) };
+                format!("{}->{} kernel {} Winograd {tile}{phases}, {} products, relu {}", c.c_in, c.c_out, if c.three_d { "3x3x3" } else { "3x3" }, c.precision(), c.relu)
             }
         }])
     }

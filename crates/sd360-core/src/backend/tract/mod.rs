@@ -14,6 +14,7 @@ mod winograd;
 
 use super::{Backend, NetworkOutput};
 pub use isa::Isa;
+pub use winograd::Tiles;
 pub use super::precision::{self, Precision};
 use crate::error::{Error, Result};
 use crate::model::Model;
@@ -36,7 +37,7 @@ pub struct TractBackend {
     rewrites: Vec<String>,
     /// The instruction set of sd360's kernels in the graph (`None`: tract's convolutions).
     kernel: Option<Isa>,
-    winograd: bool,
+    winograd: Option<Tiles>,
     precision: Precision,
 }
 
@@ -77,9 +78,9 @@ pub struct TractOptions {
     /// With `kernel` and `winograd`: the Winograd products in bf16 (the CPU needs AVX512-BF16;
     /// fp32 by default).
     pub precision: Precision,
-    /// With `kernel`: the stride-1 3x3(x3) convolutions as Winograd F(2, 3) (on by default; off
-    /// to compare with the direct kernel).
-    pub winograd: bool,
+    /// With `kernel`: the stride-1 3x3(x3) convolutions as Winograd convolutions with these tiles
+    /// (by default [`Tiles::Chosen`]; `None` to compare with the direct kernel).
+    pub winograd: Option<Tiles>,
 }
 
 /// Whether this CPU runs the bf16 Winograd products: AVX512-BF16, and the AVX-512 kernel that
@@ -90,7 +91,7 @@ pub fn bf16_available() -> bool {
 
 impl Default for TractOptions {
     fn default() -> Self {
-        Self { threads: 0, rewrite: true, kernel: Some(Isa::detect()).filter(|i| i.is_vector()), winograd: true, precision: Precision::Fp32 }
+        Self { threads: 0, rewrite: true, kernel: Some(Isa::detect()).filter(|i| i.is_vector()), winograd: Some(Tiles::Chosen), precision: Precision::Fp32 }
     }
 }
 
@@ -119,7 +120,7 @@ impl TractBackend {
             if let Some(isa) = options.kernel {
                 isa.require().map_err(|m| Error::Invalid(format!("sd360's {isa} kernel: {m}")))?;
             }
-            if options.precision == Precision::Bf16 && !(options.winograd && options.kernel == Some(Isa::Avx512) && precision::bf16_units()) {
+            if options.precision == Precision::Bf16 && !(options.winograd.is_some() && options.kernel == Some(Isa::Avx512) && precision::bf16_units()) {
                 return Err(Error::Invalid(format!(
                     "bf16 products run in sd360's AVX-512 Winograd kernel on a CPU with AVX512-BF16 ({})",
                     if precision::bf16_units() { "asked for with another kernel" } else { "this CPU has none" }
@@ -168,8 +169,8 @@ impl TractBackend {
             .into_runnable_with_options(&run_options)
             .map_err(|e| fail("cannot plan the graph", e))?;
         let kernel = options.kernel.filter(|_| options.rewrite);
-        let winograd = options.winograd && kernel.is_some();
-        let precision = if winograd { options.precision } else { Precision::Fp32 };
+        let winograd = options.winograd.filter(|_| kernel.is_some());
+        let precision = if winograd.is_some() { options.precision } else { Precision::Fp32 };
         Ok(Self { plan, threads, order: order.try_into().unwrap(), outputs, height: h, width: w, rewrites, kernel, winograd, precision })
     }
 
@@ -275,10 +276,9 @@ impl Backend for TractBackend {
             n => format!("{n} exact graph rewrites"),
         };
         let kernels = self.kernel.map_or_else(|| "tract's convolutions".to_string(), |isa| format!("sd360's {isa} kernels"));
-        let kernels = match (self.winograd, self.precision) {
-            (false, _) => kernels,
-            (true, Precision::Fp32) => format!("{kernels}, Winograd F(2, 3) where it applies"),
-            (true, Precision::Bf16) => format!("{kernels}, Winograd F(2, 3) with bf16 products where it applies"),
+        let kernels = match self.winograd {
+            None => kernels,
+            Some(tiles) => format!("{kernels}, {} where it applies", tiles.describe(self.precision)),
         };
         format!("tract {TRACT_VERSION} on the CPU, {} threads, {rewrites}, {kernels}", self.threads)
     }

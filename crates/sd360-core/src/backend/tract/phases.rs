@@ -3,7 +3,7 @@
 //! With dilation `k` and "same" pads `k`, output cell `(k·r + p, k·c + q)` reads only the input
 //! cells `(k·(r + i) + p, k·(c + j) + q)`, `i, j ∈ {-1, 0, 1}`: the cells of the same phase
 //! `(p, q)`, and those outside the image are exactly the ones outside the phase. So each phase
-//! is a plain pad-1 convolution of the phase's own cells, which Winograd F(2, 3) computes
+//! is a plain pad-1 convolution of the phase's own cells, which the Winograd kernel computes
 //! (the network's 128-channel layers at dilation 2 took 10 % of the CPU time on the direct
 //! kernel). The phases are copied out and back: two passes over input and output against
 //! hundreds of multiply-adds per cell.

@@ -49,8 +49,8 @@ const SPATIAL: [&str; 3] = ["d", "h", "w"];
 /// Applies every rewrite; returns a line per rewrite that fired. `kernel`: fuse convolutions and
 /// the regression into sd360's kernels on that instruction set (a vector one the CPU runs:
 /// [`super::direct_conv`]); `None`: tract's convolutions. `winograd` and `precision`: how the
-/// stride-1 3x3(x3) convolutions run on it.
-pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: bool, precision: Precision) -> Result<Vec<String>, String> {
+/// stride-1 3x3(x3) convolutions run on it (`None`: on the direct kernel).
+pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: Option<super::Tiles>, precision: Precision) -> Result<Vec<String>, String> {
     let graph = proto.graph.as_mut().ok_or("the model has no graph")?;
     let mut applied = Vec::new();
     if let Some(isa) = kernel {
@@ -78,8 +78,8 @@ pub fn apply(proto: &mut pb::ModelProto, kernel: Option<Isa>, winograd: bool, pr
     if let Some(isa) = kernel {
         let (n, w) = super::direct_conv::direct_convs(graph, isa, winograd, precision);
         if n > 0 {
-            let products = if precision == Precision::Bf16 && w > 0 { " with bf16 products" } else { "" };
-            applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's {isa} kernel, {w} of them as Winograd F(2, 3){products}"));
+            let how = winograd.map_or("Winograd", |t| t.describe(precision));
+            applied.push(format!("direct convolution: {n} convolutions (with their BatchNorm/ReLU) on sd360's {isa} kernel, {w} of them as {how}"));
         }
     }
     let n = super::schedule::side_branches_first(graph);

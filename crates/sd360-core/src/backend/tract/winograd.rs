@@ -1,25 +1,29 @@
-//! Winograd F(2x2x2, 3x3x3) and F(2x2, 3x3) for the stride-1 3x3(x3) convolutions with "same"
-//! pads, the bulk of the network's multiply-adds (issue 19); those dilated along rows and
-//! columns run on each phase of the input ([`super::phases`]).
+//! Winograd F(m, 3) for the stride-1 3x3(x3) convolutions with "same" pads, the bulk of the
+//! network's multiply-adds (issue 19); those dilated along rows and columns run on each phase of
+//! the input ([`super::phases`]).
 //!
 //! Per axis, F(2, 3) computes two outputs of a 3-tap filter from four inputs with four products
-//! instead of six: `y = Aᵀ [(G g) ⊙ (Bᵀ d)]`. Nested over three axes, a 2x2x2 block of outputs
-//! takes 64 products per input and output channel instead of 216 (2-D: 16 instead of 36). The
-//! products of all input channels for one of the 64 (16) transform positions `ξ` are a small
-//! matrix product, `M[ξ][co][tile] = Σ_ci U[ξ][ci][co] · V[ξ][ci][tile]`, which runs as the direct
+//! instead of six, F(4, 3) four outputs from six inputs with six products instead of twelve:
+//! `y = Aᵀ [(G g) ⊙ (Bᵀ d)]`. Columns take F(2, 3) (their tiles lie in the vector lanes, two
+//! columns each); planes and rows F(2, 3) or F(4, 3) ([`Tiles::choose`]). Nested over three
+//! axes, a 4x4x2 block of outputs takes 144 products per input and output channel instead of
+//! 864 (a 2x2x2 block with F(2, 3) alone: 64 instead of 216; 2-D 4x2: 24 instead of 72). The
+//! products of all input channels for one of the transform positions `ξ` are a small matrix
+//! product, `M[ξ][co][tile] = Σ_ci U[ξ][ci][co] · V[ξ][ci][tile]`, which runs as the direct
 //! kernel's tiles do: tiles in the vector lanes, 8 (AVX2: 4) output channels broadcast.
 //!
-//! Nothing large is stored: one task takes one row of tiles (two output planes by two output
+//! Nothing large is stored: one task takes one row of tiles (a tile's output planes by its output
 //! rows; one plane in 2-D) and up to three vectors of tiles along it (two on AVX2, see `run`),
 //! transforms its input into a scratch buffer of `ξ · c_in · tiles` values, multiplies, and
 //! transforms each output channel back straight into the output with the BatchNorm/ReLU
 //! epilogue. The weights are transformed once, when the node is built.
 //!
 //! Numbers: F(2, 3)'s transforms have only 0, ±1 and ±½ entries, so the result differs from the
-//! direct kernel's by float rounding (relative 1e-6 on the network's layers, see the tests).
-//! With bf16 products ([`Precision::Bf16`], AVX512-BF16) `U` and `V` hold pairs of input
-//! channels as bf16 in one 32-bit word and `vdpbf16ps` sums both products into an fp32 lane;
-//! everything else stays fp32 (see [`super::precision`]).
+//! direct kernel's by float rounding (relative 1e-6 on the network's layers, see the tests);
+//! F(4, 3)'s entries reach 8 and 1/24, a few times that (4e-6). With bf16 products
+//! ([`Precision::Bf16`], AVX512-BF16; F(2, 3) only) `U` and `V` hold pairs of input channels as
+//! bf16 in one 32-bit word and `vdpbf16ps` sums both products into an fp32 lane; everything else
+//! stays fp32 (see [`super::precision`]).
 
 use std::cell::RefCell;
 
@@ -37,6 +41,52 @@ pub const MAX_DILATION: usize = 2;
 /// Tile vectors one task computes at most (3 x 16 tiles: 96 output columns on AVX-512).
 const MAX_VECTORS: usize = 3;
 
+/// Outputs per tile along planes or rows: F(2, 3) or F(4, 3) on that axis. Columns always take
+/// F(2, 3): their tiles lie in the vector lanes, whose shifted loads read two columns per lane.
+pub const TILES: [usize; 2] = [2, 4];
+
+/// Transform positions of the largest tile (F(4, 3) on planes and rows: 6 x 6 x 4).
+const MAX_XIS: usize = 144;
+
+/// Which tiles the Winograd convolutions of a graph take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Tiles {
+    /// F(2, 3) on every axis (to compare).
+    F2,
+    /// The cost model's choice per layer ([`Tiles::choose`]): F(4, 3) on planes and rows.
+    Chosen,
+}
+
+impl Tiles {
+    /// The tile and precision of a Winograd layer (3-D or 2-D) asked to run in `precision`.
+    /// F(4, 3) needs 6x6 instead of 4x4 transform positions per 4x4 instead of 2x2 outputs of a
+    /// plane (3-D: 144 per 32 outputs instead of 64 per 8) and stores that much less scratch per
+    /// output; on Zen 5 it took a 32-to-32 3x3x3 layer of the 512-row network from 0.26-0.29 s
+    /// to 0.16-0.17 s (AVX2: 0.32 to 0.20), a 128-to-128 3x3 one from 6.0-8.5 ms to 4.8-6.7 ms.
+    /// Its transforms' larger entries make bf16 products 15 times less exact (relative 8e-2
+    /// against 5e-3 on the tests' 32-to-32 layer), so bf16 keeps F(2, 3), and the 3-D layers
+    /// take F(4, 3) in fp32 instead, which is faster than bf16 on F(2, 3) there (0.17 s against
+    /// 0.21 s); on the 2-D layers bf16 on F(2, 3) is the faster (4.9 ms against 6.7 ms).
+    pub fn choose(self, three_d: bool, precision: Precision) -> ([usize; 2], Precision) {
+        let f2 = [if three_d { 2 } else { 1 }, 2];
+        match (self, precision) {
+            (Tiles::F2, p) => (f2, p),
+            (Tiles::Chosen, Precision::Bf16) if !three_d => (f2, Precision::Bf16),
+            (Tiles::Chosen, _) => ([if three_d { 4 } else { 1 }, 4], Precision::Fp32),
+        }
+    }
+
+    /// What the graph's Winograd layers run, for messages.
+    pub fn describe(self, precision: Precision) -> &'static str {
+        match (self, precision) {
+            (Tiles::F2, Precision::Fp32) => "Winograd F(2, 3)",
+            (Tiles::F2, Precision::Bf16) => "Winograd F(2, 3) with bf16 products",
+            (Tiles::Chosen, Precision::Fp32) => "Winograd F(4, 3) on planes and rows",
+            (Tiles::Chosen, Precision::Bf16) => "Winograd F(4, 3) on the 3-D layers' planes and rows, F(2, 3) with bf16 products on the 2-D ones",
+        }
+    }
+}
+
 /// A stride-1, pad-1 3x3x3 (or 2-D 3x3) convolution with Winograd-transformed weights and the
 /// direct kernel's per-channel epilogue `relu?((acc + bias) * scale + shift)`.
 #[derive(Debug, Clone, PartialEq)]
@@ -49,6 +99,8 @@ pub struct Winograd {
     /// Along rows and columns (pads the same): above 1, the convolution runs on each phase of the
     /// input ([`super::phases`]).
     pub dilation: usize,
+    /// Outputs per tile along planes and rows (each one of [`TILES`]; planes 1 in 2-D).
+    pub tile: [usize; 2],
     /// `[ceil(c_out / 8)][ξ][c_in][8]` (zeros past `c_out`).
     u: Vec<f32>,
     /// With bf16 products: `u` as bf16 pairs of input channels, `[block][ξ][ceil(c_in / 2)][8]`
@@ -62,7 +114,22 @@ pub struct Winograd {
 }
 
 /// F(2, 3)'s weight transform `G` (4 x 3).
-const G: [[f32; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+const G2: [[f64; 3]; 4] = [[1.0, 0.0, 0.0], [0.5, 0.5, 0.5], [0.5, -0.5, 0.5], [0.0, 0.0, 1.0]];
+
+/// F(4, 3)'s (6 x 3; interpolation points 0, ±1, ±2 and infinity).
+const G4: [[f64; 3]; 6] = [
+    [0.25, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+    [0.0, 0.0, 1.0],
+];
+
+/// `G` of F(m, 3) for `m` outputs per tile.
+fn g_of(m: usize) -> &'static [[f64; 3]] {
+    if m == 4 { &G4 } else { &G2 }
+}
 
 impl Winograd {
     /// Whether a convolution of these parameters is one this kernel computes, and faster than the
@@ -87,10 +154,11 @@ impl Winograd {
         Ok(self)
     }
 
-    /// `weight` is `[c_out][c_in][kd][3][3]` (ONNX order, kd 3 or 1); the rest as
+    /// `weight` is `[c_out][c_in][kd][3][3]` (ONNX order, kd 3 or 1); `tile`: outputs per tile
+    /// along planes and rows, each one of [`TILES`] (planes ignored in 2-D, recorded as 1); the rest as
     /// [`super::direct_conv_kernel::DirectConv::new`].
     #[allow(clippy::too_many_arguments)]
-    pub fn new(weight: &[f32], c_out: usize, c_in: usize, three_d: bool, bias: Vec<f32>, scale: Vec<f32>, shift: Vec<f32>, relu: bool) -> Result<Self, String> {
+    pub fn new(weight: &[f32], c_out: usize, c_in: usize, three_d: bool, tile: [usize; 2], bias: Vec<f32>, scale: Vec<f32>, shift: Vec<f32>, relu: bool) -> Result<Self, String> {
         let kd = if three_d { 3 } else { 1 };
         if c_out == 0 || c_in == 0 || weight.len() != c_out * c_in * kd * 9 {
             return Err(format!("{} weights for {c_in} -> {c_out} channels of a {kd}x3x3 kernel", weight.len()));
@@ -98,26 +166,31 @@ impl Winograd {
         if [&bias, &scale, &shift].iter().any(|v| v.len() != c_out) {
             return Err(format!("bias/scale/shift need {c_out} values"));
         }
-        let mut conv = Self { c_in, c_out, three_d, relu, dilation: 1, u: Vec::new(), u_pairs: Vec::new(), bias, scale, shift, isa: Isa::detect(), precision: Precision::Fp32 };
-        let (nz, xis) = (conv.tile_planes(), conv.transform_positions());
-        let gz = |a: usize, k: usize| if three_d { G[a][k] } else { 1.0 };
+        if !TILES.contains(&tile[1]) || (three_d && !TILES.contains(&tile[0])) {
+            return Err(format!("tile {tile:?}: outputs per tile along planes (3-D) and rows are each one of {TILES:?}"));
+        }
+        let tile = [if three_d { tile[0] } else { 1 }, tile[1]];
+        let mut conv = Self { c_in, c_out, three_d, relu, dilation: 1, tile, u: Vec::new(), u_pairs: Vec::new(), bias, scale, shift, isa: Isa::detect(), precision: Precision::Fp32 };
+        let (nz, ny, xis) = (conv.tile_planes(), conv.tile_in_rows(), conv.transform_positions());
+        let (gy, gx) = (g_of(tile[1]), g_of(2));
+        let gz = |a: usize, k: usize| if three_d { g_of(tile[0])[a][k] } else { 1.0 };
         let mut u = vec![0.0f32; c_out.div_ceil(CO_BLOCK) * xis * c_in * CO_BLOCK];
         for co in 0..c_out {
             let (block, lane) = (co / CO_BLOCK, co % CO_BLOCK);
             for ci in 0..c_in {
                 let g = &weight[(co * c_in + ci) * kd * 9..][..kd * 9];
                 for a in 0..nz {
-                    for b in 0..4 {
-                        for e in 0..4 {
+                    for (b, gyb) in gy.iter().enumerate() {
+                        for (e, gxe) in gx.iter().enumerate() {
                             let mut s = 0.0f64;
                             for kz in 0..kd {
                                 for ky in 0..3 {
                                     for kx in 0..3 {
-                                        s += (gz(a, kz) * G[b][ky] * G[e][kx]) as f64 * g[(kz * 3 + ky) * 3 + kx] as f64;
+                                        s += gz(a, kz) * gyb[ky] * gxe[kx] * g[(kz * 3 + ky) * 3 + kx] as f64;
                                     }
                                 }
                             }
-                            let xi = (a * 4 + b) * 4 + e;
+                            let xi = (a * ny + b) * 4 + e;
                             u[((block * xis + xi) * c_in + ci) * CO_BLOCK + lane] = s as f32;
                         }
                     }
@@ -183,9 +256,15 @@ impl Winograd {
         input.iter().product::<usize>() * self.c_out * self.c_in * if self.three_d { 27 } else { 9 }
     }
 
-    /// Input planes of a tile (4 in 3-D; 2-D convolutions leave depth alone).
+    /// Input planes of a tile (the output planes and two more in 3-D; 2-D convolutions leave
+    /// depth alone).
     fn tile_planes(&self) -> usize {
-        if self.three_d { 4 } else { 1 }
+        if self.three_d { self.tile[0] + 2 } else { 1 }
+    }
+
+    /// Input rows of a tile.
+    fn tile_in_rows(&self) -> usize {
+        self.tile[1] + 2
     }
 
     /// The input rows of the unit's tiles inside the volume: (tile plane `a`, tile row `b`, the
@@ -193,18 +272,18 @@ impl Winograd {
     #[inline(always)]
     fn tile_rows(&self, unit: Unit) -> impl Iterator<Item = (usize, usize, usize)> {
         let [d, h, w] = unit.input;
-        let three_d = self.three_d;
+        let (three_d, [mz, my], ny) = (self.three_d, self.tile, self.tile_in_rows());
         (0..self.tile_planes()).flat_map(move |a| {
-            let z = if three_d { (2 * unit.tz + a) as isize - 1 } else { unit.tz as isize };
-            (0..4).filter_map(move |b| {
-                let r = (2 * unit.ty + b) as isize - 1;
+            let z = if three_d { (mz * unit.tz + a) as isize - 1 } else { unit.tz as isize };
+            (0..ny).filter_map(move |b| {
+                let r = (my * unit.ty + b) as isize - 1;
                 ((0..d as isize).contains(&z) && (0..h as isize).contains(&r)).then(|| (a, b, (z as usize * h + r as usize) * w))
             })
         })
     }
 
     fn transform_positions(&self) -> usize {
-        self.tile_planes() * 16
+        self.tile_planes() * self.tile_in_rows() * 4
     }
 
     /// Convolves one image: `x` is `[c_in][input]`, `y` is `[c_out][input]`; every cell is written.
@@ -229,8 +308,8 @@ impl Winograd {
             Isa::Portable => (8, MAX_VECTORS),
         };
         let [d, h, w] = input;
-        let planes = if self.three_d { d.div_ceil(2) } else { d };
-        let rows = h.div_ceil(2);
+        let planes = if self.three_d { d.div_ceil(self.tile[0]) } else { d };
+        let rows = h.div_ceil(self.tile[1]);
         let vectors = w.div_ceil(2).div_ceil(lanes);
         let chunks = vectors.div_ceil(max_vectors);
         let tasks = planes * rows * chunks;
@@ -275,10 +354,26 @@ macro_rules! kernel {
             /// Output channels per pass of the product.
             const CP: usize = $cp;
 
-            /// One task on vectors `S`, `CP` output channels per pass of the product.
+            /// One task on vectors `S`, `CP` output channels per pass of the product, on the
+            /// kernel's tile size (`NZ` input planes, `NY` input rows).
             $(#[$attr])*
             #[inline]
             pub(super) unsafe fn task(k: &Winograd, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
+                unsafe {
+                    match (k.tile_planes(), k.tile_in_rows()) {
+                        (1, 4) => task_tiled::<1, 4>(k, x, unit, y, scratch),
+                        (1, _) => task_tiled::<1, 6>(k, x, unit, y, scratch),
+                        (4, 4) => task_tiled::<4, 4>(k, x, unit, y, scratch),
+                        (4, _) => task_tiled::<4, 6>(k, x, unit, y, scratch),
+                        (_, 4) => task_tiled::<6, 4>(k, x, unit, y, scratch),
+                        _ => task_tiled::<6, 6>(k, x, unit, y, scratch),
+                    }
+                }
+            }
+
+            $(#[$attr])*
+            #[inline]
+            unsafe fn task_tiled<const NZ: usize, const NY: usize>(k: &Winograd, x: &[f32], unit: Unit, y: *mut f32, scratch: &mut Vec<f32>) {
                 let xis = k.transform_positions();
                 let span = unit.vectors * S::LANES;
                 let bf16 = k.precision == Precision::Bf16;
@@ -291,9 +386,9 @@ macro_rules! kernel {
                 let (v, m) = scratch.split_at_mut(v_len);
                 unsafe {
                     if bf16 {
-                        input_transform_pairs(k, x, unit, v.as_mut_ptr().cast());
+                        input_transform_pairs::<NZ, NY>(k, x, unit, v.as_mut_ptr().cast());
                     } else {
-                        input_transform(k, x, unit, v);
+                        input_transform::<NZ, NY>(k, x, unit, v);
                     }
                     for block in 0..k.c_out.div_ceil(CO_BLOCK) {
                         for pass in 0..CO_BLOCK / CP {
@@ -318,25 +413,25 @@ macro_rules! kernel {
                                 }
                             }
                             for c in 0..CP.min(k.c_out - co0) {
-                                output_transform(k, m, c, CP, co0 + c, unit, y);
+                                output_transform::<NZ, NY>(k, m, c, CP, co0 + c, unit, y);
                             }
                         }
                     }
                 }
             }
 
-            /// `V[ξ][ci][tile]` of the unit's tiles: `Bᵀ d B` per axis of each tile's 4x4x4 (2-D: 1x4x4)
-            /// input block, zero outside the volume.
+            /// `V[ξ][ci][tile]` of the unit's tiles: `Bᵀ d B` per axis of each tile's NZxNYx4 input
+            /// block, zero outside the volume.
             $(#[$attr])*
             #[inline]
-            unsafe fn input_transform(k: &Winograd, x: &[f32], unit: Unit, v: &mut [f32]) {
+            unsafe fn input_transform<const NZ: usize, const NY: usize>(k: &Winograd, x: &[f32], unit: Unit, v: &mut [f32]) {
                 let span = unit.vectors * S::LANES;
                 let v = v.as_mut_ptr();
                 for ci in 0..k.c_in {
                     prefetch_rows(k, x, unit, ci + PREFETCH_AHEAD, span);
                     for vec in 0..unit.vectors {
                         let at = v.wrapping_add(ci * span + vec * S::LANES);
-                        unsafe { transform_tiles(k, x, unit, ci, vec, |xi, val| val.store(at.add(xi * v_stride(k.c_in, span)))) };
+                        unsafe { transform_tiles::<NZ, NY>(k, x, unit, ci, vec, |xi, val| val.store(at.add(xi * v_stride(k.c_in, span)))) };
                     }
                 }
             }
@@ -344,19 +439,19 @@ macro_rules! kernel {
             /// The bf16 products' `V[ξ][ci / 2][tile]`: words of two input channels' values.
             $(#[$attr])*
             #[inline]
-            unsafe fn input_transform_pairs(k: &Winograd, x: &[f32], unit: Unit, v: *mut u32) {
+            unsafe fn input_transform_pairs<const NZ: usize, const NY: usize>(k: &Winograd, x: &[f32], unit: Unit, v: *mut u32) {
                 let span = unit.vectors * S::LANES;
                 let pairs = k.c_in.div_ceil(2);
-                let mut lo = [unsafe { S::zero() }; 64];
+                let mut lo = [unsafe { S::zero() }; MAX_XIS];
                 for p in 0..pairs {
                     prefetch_rows(k, x, unit, 2 * p + PREFETCH_AHEAD, span);
                     prefetch_rows(k, x, unit, 2 * p + 1 + PREFETCH_AHEAD, span);
                     for vec in 0..unit.vectors {
                         let at = v.wrapping_add(p * span + vec * S::LANES);
-                        unsafe { transform_tiles(k, x, unit, 2 * p, vec, |xi, val| lo[xi] = val) };
+                        unsafe { transform_tiles::<NZ, NY>(k, x, unit, 2 * p, vec, |xi, val| lo[xi] = val) };
                         let store = |xi: usize, hi: S| unsafe { S::store_pairs(lo[xi], hi, at.add(xi * v_stride(pairs, span))) };
                         if 2 * p + 1 < k.c_in {
-                            unsafe { transform_tiles(k, x, unit, 2 * p + 1, vec, store) };
+                            unsafe { transform_tiles::<NZ, NY>(k, x, unit, 2 * p + 1, vec, store) };
                         } else {
                             (0..k.transform_positions()).for_each(|xi| store(xi, unsafe { S::zero() }));
                         }
@@ -368,40 +463,35 @@ macro_rules! kernel {
             /// transform position `ξ` handed to `sink`.
             $(#[$attr])*
             #[inline]
-            unsafe fn transform_tiles(k: &Winograd, x: &[f32], unit: Unit, ci: usize, vec: usize, mut sink: impl FnMut(usize, S)) {
+            unsafe fn transform_tiles<const NZ: usize, const NY: usize>(k: &Winograd, x: &[f32], unit: Unit, ci: usize, vec: usize, mut sink: impl FnMut(usize, S)) {
                 let [d, h, w] = unit.input;
-                let nz = k.tile_planes();
                 let xc = x.as_ptr().wrapping_add(ci * d * h * w);
                 // t[a][b][e]: a input planes, b input rows, e positions along the row after Bᵀ
-                let mut t = [[[unsafe { S::zero() }; 4]; 4]; 4];
+                let mut t = [[[unsafe { S::zero() }; 4]; NY]; NZ];
                 let col0 = 2 * (unit.first_tile + vec * S::LANES) as isize - 1;
                 // which columns the shifted loads read: the same for every row
                 let window = unsafe { S::window(col0, w) };
                 for (a, b, offset) in k.tile_rows(unit) {
-                    t[a][b] = bt(unsafe { S::load_shifts(xc.wrapping_add(offset), col0, window) });
+                    t[a][b] = unsafe { bt(S::load_shifts(xc.wrapping_add(offset), col0, window)) };
                 }
                 // along rows, then planes
-                for plane in t.iter_mut().take(nz) {
+                for plane in t.iter_mut() {
                     for e in 0..4 {
-                        let col = bt([plane[0][e], plane[1][e], plane[2][e], plane[3][e]]);
-                        for b in 0..4 {
-                            plane[b][e] = col[b];
+                        let col = unsafe { bt::<NY>(std::array::from_fn(|b| plane[b][e])) };
+                        for (row, val) in plane.iter_mut().zip(col) {
+                            row[e] = val;
                         }
                     }
                 }
-                if k.three_d {
-                    for b in 0..4 {
-                        for e in 0..4 {
-                            let line = bt([t[0][b][e], t[1][b][e], t[2][b][e], t[3][b][e]]);
-                            for (a, val) in line.into_iter().enumerate() {
-                                sink((a * 4 + b) * 4 + e, val);
-                            }
-                        }
-                    }
-                } else {
-                    for b in 0..4 {
-                        for e in 0..4 {
+                for b in 0..NY {
+                    for e in 0..4 {
+                        if NZ == 1 {
                             sink(b * 4 + e, t[0][b][e]);
+                        } else {
+                            let line = unsafe { bt::<NZ>(std::array::from_fn(|a| t[a][b][e])) };
+                            for (a, val) in line.into_iter().enumerate() {
+                                sink((a * NY + b) * 4 + e, val);
+                            }
                         }
                     }
                 }
@@ -472,48 +562,52 @@ macro_rules! kernel {
             /// the epilogue, and the cells inside the volume written.
             $(#[$attr])*
             #[inline]
-            unsafe fn output_transform(k: &Winograd, m: &[f32], c: usize, cp: usize, co: usize, unit: Unit, y: *mut f32) {
+            unsafe fn output_transform<const NZ: usize, const NY: usize>(k: &Winograd, m: &[f32], c: usize, cp: usize, co: usize, unit: Unit, y: *mut f32) {
                 let [d, h, w] = unit.input;
-                let nz = k.tile_planes();
+                let [mz, my] = k.tile;
                 let span = unit.vectors * S::LANES;
                 let (bias, scale, shift) = unsafe { (S::splat(k.bias[co]), S::splat(k.scale[co]), S::splat(k.shift[co])) };
                 let yc = y.wrapping_add(co * d * h * w);
                 for vec in 0..unit.vectors {
                     let at = |xi: usize| unsafe { S::load(m.as_ptr().add(xi * m_stride(cp, span) + c * span + vec * S::LANES)) };
-                    // o[a][i][j]: after Aᵀ along the row (j: even or odd column) and the rows (i)
-                    let mut o = [[[unsafe { S::zero() }; 2]; 2]; 4];
-                    for (a, plane) in o.iter_mut().enumerate().take(nz) {
-                        let mut rows = [[unsafe { S::zero() }; 2]; 4];
+                    // o[a][i][j]: after Aᵀ along the row (j: even or odd column) and the rows (i < my)
+                    let mut o = [[[unsafe { S::zero() }; 2]; NY]; NZ];
+                    for (a, plane) in o.iter_mut().enumerate() {
+                        let mut rows = [[unsafe { S::zero() }; 2]; NY];
                         for (b, row) in rows.iter_mut().enumerate() {
-                            let base = (a * 4 + b) * 4;
-                            *row = at_(at(base), at(base + 1), at(base + 2), at(base + 3));
+                            let base = (a * NY + b) * 4;
+                            *row = unsafe { at_(at(base), at(base + 1), at(base + 2), at(base + 3)) };
                         }
                         for j in 0..2 {
-                            let col = at_(rows[0][j], rows[1][j], rows[2][j], rows[3][j]);
-                            plane[0][j] = col[0];
-                            plane[1][j] = col[1];
+                            let col = unsafe { atn::<NY>(std::array::from_fn(|b| rows[b][j])) };
+                            for (i, val) in col.into_iter().enumerate().take(my) {
+                                plane[i][j] = val;
+                            }
                         }
                     }
-                    // out[oz][oy][j]: and along the planes (3-D), each pair of outputs once
-                    let mut out = [[[unsafe { S::zero() }; 2]; 2]; 2];
-                    for oy in 0..2 {
+                    // out[oz][oy][j]: and along the planes (3-D), each line of outputs once
+                    let mut out = [[[unsafe { S::zero() }; 2]; NY]; NZ];
+                    for oy in 0..my {
                         for j in 0..2 {
-                            if k.three_d {
-                                [out[0][oy][j], out[1][oy][j]] = at_(o[0][oy][j], o[1][oy][j], o[2][oy][j], o[3][oy][j]);
-                            } else {
+                            if NZ == 1 {
                                 out[0][oy][j] = o[0][oy][j];
+                            } else {
+                                let line = unsafe { atn::<NZ>(std::array::from_fn(|a| o[a][oy][j])) };
+                                for (oz, val) in line.into_iter().enumerate().take(mz) {
+                                    out[oz][oy][j] = val;
+                                }
                             }
                         }
                     }
                     let col0 = 2 * (unit.first_tile + vec * S::LANES);
                     let cols = unsafe { S::cols(col0 as isize, w) };
-                    for (oz, plane) in out.iter().enumerate().take(if k.three_d { 2 } else { 1 }) {
-                        let z = if k.three_d { 2 * unit.tz + oz } else { unit.tz };
+                    for (oz, plane) in out.iter().enumerate().take(mz) {
+                        let z = if k.three_d { mz * unit.tz + oz } else { unit.tz };
                         if z >= d {
                             continue;
                         }
-                        for (oy, row) in plane.iter().enumerate() {
-                            let r = 2 * unit.ty + oy;
+                        for (oy, row) in plane.iter().enumerate().take(my) {
+                            let r = my * unit.ty + oy;
                             if r >= h {
                                 continue;
                             }
@@ -530,11 +624,51 @@ macro_rules! kernel {
                 }
             }
 
-            /// `Bᵀ q` of F(2, 3).
+            /// `Bᵀ q` of F(N - 2, 3): F(2, 3) or F(4, 3).
             $(#[$attr])*
             #[inline]
-            unsafe fn bt(q: [S; 4]) -> [S; 4] {
-                unsafe { [q[0].sub(q[2]), q[1].add(q[2]), q[2].sub(q[1]), q[1].sub(q[3])] }
+            unsafe fn bt<const N: usize>(q: [S; N]) -> [S; N] {
+                let mut r = q;
+                unsafe {
+                    if N == 4 {
+                        r[..4].copy_from_slice(&[q[0].sub(q[2]), q[1].add(q[2]), q[2].sub(q[1]), q[1].sub(q[3])]);
+                    } else {
+                        let [d0, d1, d2, d3, d4, d5] = <[S; 6]>::try_from(&q[..]).unwrap();
+                        let (four, two, m2, m4, m5) = (S::splat(4.0), S::splat(2.0), S::splat(-2.0), S::splat(-4.0), S::splat(-5.0));
+                        let (e42, d31) = (d4.sub(d2), d3.sub(d1));
+                        r.copy_from_slice(&[
+                            d2.mul_add(m5, d0.mul_add(four, d4)),
+                            d1.add(d2).mul_add(m4, d3.add(d4)),
+                            d1.sub(d2).mul_add(four, d4.sub(d3)),
+                            d31.mul_add(two, e42),
+                            d31.mul_add(m2, e42),
+                            d3.mul_add(m5, d1.mul_add(four, d5)),
+                        ]);
+                    }
+                }
+                r
+            }
+
+            /// `Aᵀ m` of F(N - 2, 3) in the first N - 2 entries.
+            $(#[$attr])*
+            #[inline]
+            unsafe fn atn<const N: usize>(m: [S; N]) -> [S; N] {
+                let mut r = m;
+                unsafe {
+                    if N == 4 {
+                        r[..2].copy_from_slice(&at_(m[0], m[1], m[2], m[3]));
+                    } else {
+                        let [m0, m1, m2, m3, m4, m5] = <[S; 6]>::try_from(&m[..]).unwrap();
+                        let (s12, d12, s34, d34) = (m1.add(m2), m1.sub(m2), m3.add(m4), m3.sub(m4));
+                        r[..4].copy_from_slice(&[
+                            m0.add(s12).add(s34),
+                            d34.mul_add(S::splat(2.0), d12),
+                            s34.mul_add(S::splat(4.0), s12),
+                            d34.mul_add(S::splat(8.0), d12).add(m5),
+                        ]);
+                    }
+                }
+                r
             }
 
             /// `Aᵀ m` of F(2, 3).
@@ -1007,12 +1141,12 @@ mod tests {
     /// The direct kernel's output (portable loops: a plain sum over taps), and Winograd's on
     /// every instruction set this CPU runs in `precision` (bf16: where it runs).
     #[allow(clippy::type_complexity)]
-    fn outputs(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, precision: Precision) -> (Vec<f32>, Vec<(Isa, Vec<f32>)>) {
-        outputs_dilated(c_in, c_out, three_d, input, relu, seed, precision, 1)
+    fn outputs(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, precision: Precision, tile: [usize; 2]) -> (Vec<f32>, Vec<(Isa, Vec<f32>)>) {
+        outputs_dilated(c_in, c_out, three_d, input, relu, seed, precision, 1, tile)
     }
 
     #[allow(clippy::type_complexity, clippy::too_many_arguments)]
-    fn outputs_dilated(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, precision: Precision, k: usize) -> (Vec<f32>, Vec<(Isa, Vec<f32>)>) {
+    fn outputs_dilated(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, precision: Precision, k: usize, tile: [usize; 2]) -> (Vec<f32>, Vec<(Isa, Vec<f32>)>) {
         let kernel = if three_d { [3, 3, 3] } else { [1, 3, 3] };
         let pad = [if three_d { 1 } else { 0 }, k, k];
         let taps: usize = kernel.iter().product();
@@ -1027,7 +1161,7 @@ mod tests {
             .unwrap();
         let mut want = vec![0.0; c_out * input.iter().product::<usize>()];
         direct.run(&x, input, &mut want, None).unwrap();
-        let wino = Winograd::new(&weight, c_out, c_in, three_d, bias, scale, shift, relu).unwrap().dilated(k).unwrap();
+        let wino = Winograd::new(&weight, c_out, c_in, three_d, tile, bias, scale, shift, relu).unwrap().dilated(k).unwrap();
         let pool = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap();
         let got = Isa::supported()
             .into_iter()
@@ -1048,9 +1182,21 @@ mod tests {
         want.iter().zip(got).map(|(a, b)| (a - b).abs() / peak).fold(0.0f32, |m, e| if e.is_nan() || m.is_nan() { f32::NAN } else { m.max(e) })
     }
 
-    fn worst_against_direct(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64) -> Vec<(Isa, f32)> {
-        let (want, got) = outputs(c_in, c_out, three_d, input, relu, seed, Precision::Fp32);
+    fn worst_against_direct(c_in: usize, c_out: usize, three_d: bool, input: [usize; 3], relu: bool, seed: u64, tile: [usize; 2]) -> Vec<(Isa, f32)> {
+        let (want, got) = outputs(c_in, c_out, three_d, input, relu, seed, Precision::Fp32, tile);
         got.into_iter().map(|(isa, got)| (isa, worst(&want, &got))).collect()
+    }
+
+    /// Every tile: F(2, 3) and F(4, 3) along planes and rows, alone and together.
+    const TILE_CASES: [[usize; 2]; 4] = [[2, 2], [4, 4], [2, 4], [4, 2]];
+
+    /// How far float rounding takes a tile's result from the direct kernel's, relative: F(2, 3)'s
+    /// transforms have entries 0, ±1 and ±½; F(4, 3)'s up to 8 (and ⅙, 1/24), which scale the
+    /// rounding of the sums (4.4e-6 on the 32-to-32 3x3x3 case with F(4, 3) on two axes, 1e-6
+    /// with none); a wrong transform is off by the output itself.
+    fn tolerance(c_in: usize, tile: [usize; 2]) -> f32 {
+        let f4 = tile.iter().filter(|&&m| m == 4).count() as i32;
+        2e-6 * (c_in as f32).sqrt() * 4.0 * 2f32.powi(f4)
     }
 
     /// Odd and even extents (a last tile half outside), widths below one vector, across the
@@ -1067,10 +1213,11 @@ mod tests {
 
     #[test]
     fn matches_the_direct_convolution() {
-        for (what, c_in, c_out, three_d, input, relu) in CASES {
-            for (isa, e) in worst_against_direct(c_in, c_out, three_d, input, relu, 17) {
-                // float sums in another order through transforms with entries 0, ±1, ±½
-                assert!(e < 2e-6 * (c_in as f32).sqrt() * 4.0, "{what}: relative error {e} ({isa})");
+        for tile in TILE_CASES {
+            for (what, c_in, c_out, three_d, input, relu) in CASES {
+                for (isa, e) in worst_against_direct(c_in, c_out, three_d, input, relu, 17, tile) {
+                    assert!(e < tolerance(c_in, if three_d { tile } else { [2, tile[1]] }), "{what}, tile {tile:?}: relative error {e} ({isa})");
+                }
             }
         }
     }
@@ -1088,11 +1235,13 @@ mod tests {
             ("3-D dilation 2", 6, 16, true, [4, 9, 34], 2),
             ("3-D dilation 3", 4, 12, true, [3, 8, 29], 3),
         ];
-        for (what, c_in, c_out, three_d, input, k) in cases {
-            let (want, got) = outputs_dilated(c_in, c_out, three_d, input, true, 23, Precision::Fp32, k);
-            for (isa, got) in got {
-                let e = worst(&want, &got);
-                assert!(e < 2e-6 * (c_in as f32).sqrt() * 4.0, "{what}: relative error {e} ({isa})");
+        for tile in [[2, 2], [4, 4]] {
+            for (what, c_in, c_out, three_d, input, k) in cases {
+                let (want, got) = outputs_dilated(c_in, c_out, three_d, input, true, 23, Precision::Fp32, k, tile);
+                for (isa, got) in got {
+                    let e = worst(&want, &got);
+                    assert!(e < tolerance(c_in, tile), "{what}, tile {tile:?}: relative error {e} ({isa})");
+                }
             }
         }
     }
@@ -1103,7 +1252,7 @@ mod tests {
     fn bf16_products_match_their_emulation() {
         let mut vector_checked = false;
         for (what, c_in, c_out, three_d, input, relu) in CASES {
-            let (want, got) = outputs(c_in, c_out, three_d, input, relu, 29, Precision::Bf16);
+            let (want, got) = outputs(c_in, c_out, three_d, input, relu, 29, Precision::Bf16, [2, 2]);
             let emulated = &got.iter().find(|(isa, _)| *isa == Isa::Portable).expect("the portable loops run bf16 everywhere").1;
             let off = worst(&want, emulated);
             assert!(off > 1e-4 && off < 1e-2, "{what}: emulated bf16 off the fp32 direct kernel by {off}");
@@ -1114,9 +1263,33 @@ mod tests {
             }
         }
         assert_eq!(vector_checked, precision::bf16_units(), "the vector kernel runs bf16 exactly where the CPU has it");
-        let conv = Winograd::new(&[0.5; 8 * 9], 8, 1, false, vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap();
+        let conv = Winograd::new(&[0.5; 8 * 9], 8, 1, false, [2, 2], vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap();
         if Isa::Avx2.runs_here() {
             assert!(conv.clone().with_isa(Isa::Avx2).unwrap().with_precision(Precision::Bf16).unwrap_err().contains("AVX512-BF16"));
+        }
+    }
+
+    /// Why [`Tiles::choose`] keeps bf16 on F(2, 3): F(4, 3)'s transforms amplify bf16's rounding
+    /// (on the 32-to-32 3x3x3 case 8e-2 of the output's range against 5e-3), and the choice never
+    /// pairs them.
+    #[test]
+    fn bf16_stays_on_f2_tiles() {
+        let (c_in, c_out, three_d, input, relu) = (32, 32, true, [5, 6, 70], true);
+        let off = |tile| {
+            let (want, got) = outputs(c_in, c_out, three_d, input, relu, 29, Precision::Bf16, tile);
+            worst(&want, &got.iter().find(|(isa, _)| *isa == Isa::Portable).unwrap().1)
+        };
+        let (f2, f4) = (off([2, 2]), off([4, 4]));
+        assert!(f4 > 5.0 * f2, "bf16 off fp32 by {f2} on F(2, 3), {f4} on F(4, 3)");
+        for three_d in [false, true] {
+            for precision in [Precision::Fp32, Precision::Bf16] {
+                for tiles in [Tiles::F2, Tiles::Chosen] {
+                    let (tile, p) = tiles.choose(three_d, precision);
+                    assert!(p == Precision::Fp32 || tile[1] == 2, "{tiles:?} {precision:?}: bf16 on {tile:?}");
+                    assert_eq!(tile[1] == 4, tiles == Tiles::Chosen && p == Precision::Fp32);
+                    assert_eq!(tile[0], if !three_d { 1 } else { tile[1] });
+                }
+            }
         }
     }
 
@@ -1134,6 +1307,7 @@ mod tests {
         assert!(!Winograd::fits(32, [3, 3, 3], [2, 2, 2], [2, 2, 2], [2, 2, 2], [1; 3]), "dilated in depth");
         assert!(!Winograd::fits(32, [3, 3, 3], [1, 2, 2], [1, 2, 2], [2, 2, 2], [1; 3]), "dilated in depth, same pads in-plane");
         assert!(!Winograd::fits(32, [1, 1, 1], [0; 3], [0; 3], [1; 3], [1; 3]), "1x1");
-        assert!(Winograd::new(&[0.0; 10], 8, 1, true, vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap_err().contains("weights"));
+        assert!(Winograd::new(&[0.0; 10], 8, 1, true, [2, 2], vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap_err().contains("weights"));
+        assert!(Winograd::new(&[0.0; 8 * 27], 8, 1, true, [3, 2], vec![0.0; 8], vec![1.0; 8], vec![0.0; 8], false).unwrap_err().contains("tile"));
     }
 }
