@@ -2,6 +2,8 @@
 
 mod args;
 mod commands;
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+mod block_cache;
 mod heap;
 mod model_source;
 mod stop;
