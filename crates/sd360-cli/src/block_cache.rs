@@ -9,8 +9,8 @@
 //! A tensor of the same shape comes back many times per pair (each layer of a level has the same
 //! output size), so a freed block is kept and handed to the next request of its exact size: the
 //! same pair then took 0.74 million faults, 1.5 s of kernel time and 4.3-4.5 s of wall time
-//! against 4.8-10 s before, at the same `VmHWM` (947 MB). From 8 MiB on instead of 1 MiB:
-//! 0.87 million faults, 4.8 s.
+//! against 6.3-10 s before (that hour drifted), at the same `VmHWM` (947 MB). From 8 MiB on
+//! instead of 1 MiB: 0.87 million faults, 4.8 s.
 //!
 //! The bound: `resident` = blocks in use + blocks kept never exceeds the heap's all-time peak
 //! (what glibc alone would have reached). Keeping a freed block leaves `resident` as it was; a
