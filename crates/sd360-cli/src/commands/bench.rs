@@ -187,9 +187,9 @@ fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Resul
 }
 
 /// `cpu` is tract with our graph rewrites and kernels, `cpu-avx2` the same on the AVX2 kernels,
-/// `cpu-f2` with F(2, 3) tiles only, `cpu-direct` without Winograd, `cpu-bf16` with its products in bf16, `cpu-tract-conv` the
-/// rewrites on tract's convolutions,
-/// `cpu-plain` the export as it is.
+/// `cpu-f2` with F(2, 3) tiles only, `cpu-direct` without Winograd, `cpu-bf16` with bf16 products
+/// on the 2-D layers, `cpu-tract-conv` the rewrites on tract's convolutions, `cpu-plain` the
+/// export as it is.
 fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
     use backend::tract::{Isa, Precision, Tiles, TractOptions};
     let kernel = match a.backend {
