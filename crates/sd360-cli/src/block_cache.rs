@@ -46,20 +46,22 @@ fn kept() -> std::sync::MutexGuard<'static, Kept> {
 }
 
 impl Kept {
-    fn take(&mut self, len: usize) -> Option<usize> {
-        let i = self.blocks[..self.n].iter().position(|&(_, l)| l == len)?;
-        let (addr, _) = self.blocks[i];
+    /// Block `i` out of the list: (address, mapped length).
+    fn remove(&mut self, i: usize) -> (usize, usize) {
+        let block = self.blocks[i];
         self.blocks.copy_within(i + 1..self.n, i);
         self.n -= 1;
-        self.bytes -= len;
-        Some(addr)
+        self.bytes -= block.1;
+        block
+    }
+
+    fn take(&mut self, len: usize) -> Option<usize> {
+        let i = self.blocks[..self.n].iter().position(|&(_, l)| l == len)?;
+        Some(self.remove(i).0)
     }
 
     fn unmap_oldest(&mut self) {
-        let (addr, len) = self.blocks[0];
-        self.blocks.copy_within(1..self.n, 0);
-        self.n -= 1;
-        self.bytes -= len;
+        let (addr, len) = self.remove(0);
         // SAFETY: the block was mapped by `alloc` with this length and nothing refers to it.
         unsafe { libc::munmap(addr as *mut libc::c_void, len) };
     }
@@ -84,8 +86,8 @@ pub fn alloc(size: usize, in_use: usize, peak: usize) -> (*mut u8, bool) {
     if p == libc::MAP_FAILED { (std::ptr::null_mut(), true) } else { (p.cast(), true) }
 }
 
-/// Gives back a block from [`alloc`] of `size` bytes: kept for reuse while a slot is free,
-/// otherwise unmapped.
+/// Gives back a block from [`alloc`] of `size` bytes: kept for reuse (when every slot is taken,
+/// the oldest kept block is unmapped to make room).
 ///
 /// # Safety
 /// `p` came from [`alloc`] with this `size` and is not used afterwards.
