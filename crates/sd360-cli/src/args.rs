@@ -185,6 +185,10 @@ pub struct SgmArgs {
     /// [default: 512].
     #[arg(long, value_name = "ROWS")]
     pub sgm_rows: Option<usize>,
+    /// From this matching height on, a second pass at half the height checks the matches and
+    /// replaces those it does not confirm; 0 matches at one height [default: 512].
+    #[arg(long, value_name = "ROWS")]
+    pub sgm_coarse_from: Option<usize>,
     /// Penalty for a one-level disparity change between neighbours, census bits [default: 10].
     #[arg(long, value_name = "BITS")]
     pub sgm_p1: Option<u16>,

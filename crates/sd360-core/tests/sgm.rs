@@ -233,7 +233,13 @@ fn a_constant_disparity_is_found_where_the_cost_peaks() {
     // can follow it, are held to the same bounds.
     let unpropagated = SgmParams { propagation_deg: None, ..SgmParams::default() };
     let margin = (0.05 * h as f64) as usize;
-    for (params, rows) in [(unpropagated, margin..h - margin), (SgmParams::default(), 20..h - 20)] {
+    // Two heights (96 and 48 rows): the coarse pass must confirm the fine matches.
+    let two_scales = SgmParams { coarse_from_rows: Some(64), ..SgmParams::default() };
+    for (params, rows) in [
+        (unpropagated, margin..h - margin),
+        (SgmParams::default(), 20..h - 20),
+        (two_scales, 20..h - 20),
+    ] {
         let out = sgm::estimate(&top, &bottom, &params, Isa::detect()).unwrap();
         let inner: Vec<f32> = rows
             .clone()
@@ -272,22 +278,25 @@ fn a_pair_rolled_across_the_seam_gives_the_rolled_disparity() {
         }
         out
     };
-    let params = SgmParams::default();
-    let a = sgm::estimate(&top, &bottom, &params, Isa::detect()).unwrap();
-    let s = 37;
-    let b = sgm::estimate(&roll(&top, s), &roll(&bottom, s), &params, Isa::detect()).unwrap();
-    // Equal up to rounding: the propagation's planes are fitted in directions whose sines and
-    // cosines of longitude change with the roll in their last bits.
-    let mut same = 0;
-    for r in 0..h {
-        for c in 0..w {
-            if (a.disparity.get(r, c) - b.disparity.get(r, (c + s) % w)).abs() < 1e-3 {
-                same += 1;
+    // One height, and two (64 and 32 rows, rolled by a whole number of coarse columns): the
+    // half-height pass wraps around the seam in its resizing too.
+    let two_scales = SgmParams { coarse_from_rows: Some(64), ..SgmParams::default() };
+    for (params, s) in [(SgmParams::default(), 37), (two_scales, 38)] {
+        let a = sgm::estimate(&top, &bottom, &params, Isa::detect()).unwrap();
+        let b = sgm::estimate(&roll(&top, s), &roll(&bottom, s), &params, Isa::detect()).unwrap();
+        // Equal up to rounding: the propagation's planes are fitted in directions whose sines and
+        // cosines of longitude change with the roll in their last bits.
+        let mut same = 0;
+        for r in 0..h {
+            for c in 0..w {
+                if (a.disparity.get(r, c) - b.disparity.get(r, (c + s) % w)).abs() < 1e-3 {
+                    same += 1;
+                }
             }
         }
+        let frac = same as f64 / (h * w) as f64;
+        assert!(frac > 0.999, "{frac} of the pixels equal (within 0.001°) after rolling by {s} ({params:?})");
     }
-    let frac = same as f64 / (h * w) as f64;
-    assert!(frac > 0.999, "{frac} of the pixels equal (within 0.001°) after rolling");
 }
 
 #[test]

@@ -49,6 +49,7 @@ pub fn build(run: &RunArgs) -> Result<(Estimator, Option<PathBuf>)> {
 fn sgm_flags_given(a: &SgmArgs) -> bool {
     a.sgm_max_disparity.is_some()
         || a.sgm_rows.is_some()
+        || a.sgm_coarse_from.is_some()
         || a.sgm_p1.is_some()
         || a.sgm_p2.is_some()
         || a.sgm_paths.is_some()
@@ -63,6 +64,9 @@ pub fn sgm_params(a: &SgmArgs) -> SgmParams {
     }
     if let Some(v) = a.sgm_rows {
         p.max_rows = v;
+    }
+    if let Some(v) = a.sgm_coarse_from {
+        p.coarse_from_rows = (v != 0).then_some(v);
     }
     if let Some(v) = a.sgm_p1 {
         p.p1 = v;

@@ -10,13 +10,15 @@
 //! confident matches spread over the map as planes along the image's surfaces ([`propagate`]).
 //! Only the u16 sums `S` are held (`H·W·levels·2` bytes: 200 MB at 512x1024 and 68°), never a
 //! float volume. Inputs taller than [`SgmParams::max_rows`] are matched at that height and the
-//! result resized back (disparity in degrees does not depend on resolution).
+//! result resized back (disparity in degrees does not depend on resolution); from
+//! [`SgmParams::coarse_from_rows`] a second pass at half the height checks the first ([`scales`]).
 
 pub mod aggregate;
 pub mod census;
 pub mod filter;
 pub mod isa;
 pub mod propagate;
+pub mod scales;
 pub mod select;
 pub mod subpixel;
 
@@ -26,7 +28,6 @@ pub use isa::Isa;
 use crate::error::{Error, Result};
 use crate::io::color::ColorImage;
 use crate::map::ScalarMap;
-use crate::preprocess;
 use crate::resample;
 use serde::Serialize;
 
@@ -38,6 +39,9 @@ pub struct SgmParams {
     pub max_disparity_deg: f64,
     /// Taller inputs are matched at this many rows.
     pub max_rows: usize,
+    /// From this matching height on, a second pass at half the height checks the first and
+    /// replaces it where they disagree ([`scales`]); `None` matches at one height.
+    pub coarse_from_rows: Option<usize>,
     /// Penalty for a one-level change between neighbours, census bits.
     pub p1: u16,
     /// Penalty for a larger jump, census bits, before lowering at edges.
@@ -86,6 +90,7 @@ impl Default for SgmParams {
         Self {
             max_disparity_deg: 68.0,
             max_rows: 512,
+            coarse_from_rows: Some(512),
             p1: 10,
             p2: 120,
             p2_edge_scale: 20.0,
@@ -113,6 +118,9 @@ impl SgmParams {
         }
         if self.max_rows < 16 {
             return bad("the matching height must be at least 16 rows");
+        }
+        if self.coarse_from_rows.is_some_and(|r| r < 32) {
+            return bad("the second, half-height pass needs a matching height of at least 32 rows");
         }
         if !(self.p1 < self.p2 && self.p2 <= 1000) {
             return bad("penalties must satisfy P1 < P2 <= 1000");
@@ -151,7 +159,7 @@ impl SgmParams {
 
     pub fn summary(&self, isa: Isa) -> String {
         format!(
-            "semi-global matching (census {}x{}, {} paths, P1 {} P2 {}, up to {}°, at most {} rows, {}, {})",
+            "semi-global matching (census {}x{}, {} paths, P1 {} P2 {}, up to {}°, at most {} rows{}, {}, {})",
             census::WINDOW_W,
             census::WINDOW_H,
             match self.paths {
@@ -162,6 +170,10 @@ impl SgmParams {
             self.p2,
             self.max_disparity_deg,
             self.max_rows,
+            match self.coarse_from_rows {
+                Some(r) => format!(", checked at half height from {r}"),
+                None => String::new(),
+            },
             match self.propagation_deg {
                 Some(deg) => format!("planes propagated {deg}°"),
                 None => "no propagation".to_string(),
@@ -198,24 +210,47 @@ pub fn estimate(
     }
     let hw = h.min(params.max_rows);
     let ww = 2 * hw;
-    let (disp, conf) = if hw != h {
-        let (t, b) = (preprocess::resize_color(top, hw, ww), preprocess::resize_color(bottom, hw, ww));
-        match_levels(&t, &b, params, isa)
-    } else {
-        match_levels(top, bottom, params, isa)
-    };
-    let step = 180.0 / hw as f32;
-    let floor = params.min_disparity_levels;
-    let mut degrees: Vec<f32> = disp.iter().map(|&k| if k < floor { 0.0 } else { k * step }).collect();
-    let mut conf = conf;
+    let (mut degrees, mut conf) = match_degrees(top, bottom, params, isa, hw);
+    if params.coarse_from_rows.is_some_and(|r| hw >= r) {
+        let hc = hw / 2;
+        let (d, c) = match_degrees(top, bottom, params, isa, hc);
+        let d = resample::resize_sphere(&d, hc, 2 * hc, 1, hw, ww);
+        let c = resample::resize_sphere(&c, hc, 2 * hc, 1, hw, ww);
+        scales::merge(&mut degrees, &mut conf, &d, &c);
+    }
     if hw != h {
-        degrees = resample::resize(&degrees, hw, ww, 1, h, w);
-        conf = resample::resize(&conf, hw, ww, 1, h, w);
+        degrees = resample::resize_sphere(&degrees, hw, ww, 1, h, w);
+        conf = resample::resize_sphere(&conf, hw, ww, 1, h, w);
     }
     Ok(SgmOutput {
         disparity: ScalarMap::new(h, w, degrees),
         confidence: ScalarMap::new(h, w, conf),
     })
+}
+
+/// Disparity in degrees and confidence at `rows` rows (the images resized there if need be).
+fn match_degrees(
+    top: &ColorImage,
+    bottom: &ColorImage,
+    params: &SgmParams,
+    isa: Isa,
+    rows: usize,
+) -> (Vec<f32>, Vec<f32>) {
+    let (levels, conf) = if rows != top.height {
+        let resize = |img: &ColorImage| ColorImage {
+            height: rows,
+            width: 2 * rows,
+            data: resample::resize_sphere(&img.data, img.height, img.width, 3, rows, 2 * rows),
+        };
+        let (t, b) = (resize(top), resize(bottom));
+        match_levels(&t, &b, params, isa)
+    } else {
+        match_levels(top, bottom, params, isa)
+    };
+    let step = 180.0 / rows as f32;
+    let floor = params.min_disparity_levels;
+    let degrees = levels.iter().map(|&k| if k < floor { 0.0 } else { k * step }).collect();
+    (degrees, conf)
 }
 
 /// Disparity in levels and confidence at the images' own size.
