@@ -526,6 +526,8 @@ pub enum BenchBackend {
     Gpu,
     /// Semi-global matching (`--method sgm`, no network) on a pair of the model's size.
     Sgm,
+    /// `sgm` at one height (`--sgm-coarse-from 0`): what the half-height check costs.
+    SgmOne,
 }
 
 #[derive(Debug, Args)]

@@ -44,7 +44,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let start = Instant::now();
     let model = Model::from_path(&a.model)?;
     let info = model.info.clone();
-    if a.backend == BenchBackend::Sgm {
+    if matches!(a.backend, BenchBackend::Sgm | BenchBackend::SgmOne) {
         drop(model);
         return sgm_worker(a, &info);
     }
@@ -53,7 +53,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
         BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuF2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
-        BenchBackend::Sgm => unreachable!("handled above"),
+        BenchBackend::Sgm | BenchBackend::SgmOne => unreachable!("handled above"),
         BenchBackend::Gpu => {
             let options = backend::wgpu::GpuOptions { allow_software: true, ..Default::default() };
             let gpu = backend::wgpu::WgpuBackend::new(&model, &options)?;
@@ -142,7 +142,10 @@ fn time_estimates(runs: usize, estimator: &mut Estimator, top: &ColorImage, bott
 fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Result<()> {
     use sd360_core::sgm::{self, Isa, SgmParams};
     let (top, bottom) = synthetic_pair(info.trained_height, info.trained_width);
-    let params = SgmParams::default();
+    let mut params = SgmParams::default();
+    if a.backend == BenchBackend::SgmOne {
+        params.coarse_from_rows = None;
+    }
     let mut estimator = Estimator::sgm(params.clone(), a.threads)?;
     let pool = rayon::ThreadPoolBuilder::new().num_threads(a.threads).build()?;
     let rss_setup = vm_hwm_mib();
@@ -167,7 +170,7 @@ fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Resul
     let estimate = time_estimates(a.runs, &mut estimator, &top, &bottom)?;
     let (mean, std) = mean_std(&disparity);
     let report = json!({
-        "backend": "sgm",
+        "backend": backend_name(a.backend),
         "describe": estimator.describe(),
         "image_hw": [info.trained_height, info.trained_width],
         "input_hw": [info.trained_height, info.trained_width],
@@ -315,6 +318,7 @@ fn backend_name(b: BenchBackend) -> &'static str {
         BenchBackend::CpuPlain => "cpu-plain",
         BenchBackend::Gpu => "gpu",
         BenchBackend::Sgm => "sgm",
+        BenchBackend::SgmOne => "sgm-one",
     }
 }
 
@@ -557,7 +561,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                 .arg(backend_name(b))
                 .args(["--runs", &a.runs.to_string(), "--warmup", &a.warmup.to_string()])
                 .args(["--threads", &a.threads.to_string()]);
-            if a.profile && !matches!(b, BenchBackend::Gpu | BenchBackend::Sgm) {
+            if a.profile && !matches!(b, BenchBackend::Gpu | BenchBackend::Sgm | BenchBackend::SgmOne) {
                 cmd.arg("--profile");
             }
             let result = run_child(cmd, &bar).and_then(|out| {
@@ -567,7 +571,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
             bar.inc(1);
             match result {
                 Ok(w) => {
-                    let first = if b == BenchBackend::Sgm { "matcher" } else { "network" };
+                    let first = if matches!(b, BenchBackend::Sgm | BenchBackend::SgmOne) { "matcher" } else { "network" };
                     for (kind, key, peak_key) in
                         [(first, "network", "peak_network_mib"), ("estimate", "estimate", "peak_mib")]
                     {
