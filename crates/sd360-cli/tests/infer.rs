@@ -283,7 +283,8 @@ fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
     assert!(c.data.iter().all(|v| (0.0..=1.0).contains(v)));
     let (mae, sure_mae, kept) = sgm_errors(&disp, &c.data);
     // Measured 2026-12-22: 0.39° over all pixels (0.51° before the propagation, 0.40° with the
-    // previous one's weighted mean), 0.13° over the 40 % of confidence >= 0.5.
+    // previous one's weighted mean), 0.13° over the 40 % of confidence >= 0.5. 2026-12-25, with
+    // the half-height check this 512-row pair now gets: 0.35° (0.36° without), 0.13° on 40 %.
     assert!(mae < 0.6, "disparity MAE {mae}°");
     assert!(sure_mae < 0.5 * mae && kept > 0.3, "confident: {sure_mae}° on {kept} of the pixels");
 
@@ -337,6 +338,7 @@ fn confidence_needs_the_matcher_and_model_flags_the_network() {
         (args(&[p("--sgm-p1"), p("5"), p("-o"), &conf]), "--sgm-* settings are for --method sgm"),
         (args(&[p("--method"), p("sgm"), p("--sgm-p1"), p("200"), p("-o"), &conf]), "P1 < P2"),
         (args(&[p("--method"), p("sgm"), p("--sgm-propagation=-1"), p("-o"), &conf]), "propagation's reach must be in (0, 360]"),
+        (args(&[p("--method"), p("sgm"), p("--sgm-coarse-from"), p("20"), p("-o"), &conf]), "half-height pass needs a matching height of at least 32 rows"),
     ] {
         let refs: Vec<&Path> = extra.iter().map(|x| x.as_path()).collect();
         let o = Command::new(env!("CARGO_BIN_EXE_sd360")).current_dir(repo("")).args(&refs).output().unwrap();
