@@ -216,7 +216,7 @@ pub fn estimate(
         let (d, c) = match_degrees(top, bottom, params, isa, hc);
         let d = resample::resize_sphere(&d, hc, 2 * hc, 1, hw, ww);
         let c = resample::resize_sphere(&c, hc, 2 * hc, 1, hw, ww);
-        scales::merge(&mut degrees, &mut conf, &d, &c);
+        scales::merge(&mut degrees, &mut conf, &d, &c, 180.0 / hw as f32);
     }
     if hw != h {
         degrees = resample::resize_sphere(&degrees, hw, ww, 1, h, w);

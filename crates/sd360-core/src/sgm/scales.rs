@@ -12,6 +12,14 @@
 //! elsewhere: 0.703° / 0.409 m / 1.13 m on those pairs. Tried there and not kept: agreement
 //! alone within 0.35-2.5° (1.18-1.26 m depth RMSE), a bound relative to the disparity, the
 //! estimate of higher confidence (0.753°), and the far clause below 4° or 8°.
+//!
+//! Two heights that agree are also evidence: the merged confidence is the larger of the two
+//! passes' times `exp(−(gap/level)²)` (level: one fine level, 180°/rows), and 0 where the coarse
+//! pass overruled the fine one. On the same pairs the pixels of confidence ≥ 0.5 went from 0.263°
+//! on 40.8 % of them (each pass's own confidence) to 0.248° on 56.7 %, the best half by
+//! confidence from 0.400° to 0.263° (tried: the mean or geometric mean of the two, the coarse
+//! one's, bounds of 0.25° and 0.5°, and half or all of the coarse confidence kept where it
+//! overrules: 0.263-0.381° on the best half).
 
 /// The fine disparity stands where it is within this many degrees of the coarse one.
 pub const AGREE_DEG: f32 = 0.7;
@@ -26,14 +34,18 @@ pub fn keeps_fine(fine: f32, coarse: f32) -> bool {
     gap < AGREE_DEG || (coarse < FAR_DEG && gap < FAR_AGREE_DEG)
 }
 
-/// Replaces, in place, the fine disparity (degrees) and its confidence by the coarse pass's
-/// (already resized to the fine size) wherever the coarse one does not confirm it.
-pub fn merge(fine: &mut [f32], fine_conf: &mut [f32], coarse: &[f32], coarse_conf: &[f32]) {
+/// Merges in place: the fine disparity (degrees) stands where the coarse pass (already resized
+/// to the fine size) confirms it, with the agreement's confidence; elsewhere the coarse
+/// disparity replaces it, with confidence 0 (the passes disagree). `level_deg` is one fine level.
+pub fn merge(fine: &mut [f32], fine_conf: &mut [f32], coarse: &[f32], coarse_conf: &[f32], level_deg: f32) {
     assert!(fine.len() == fine_conf.len() && fine.len() == coarse.len() && fine.len() == coarse_conf.len());
     for i in 0..fine.len() {
-        if !keeps_fine(fine[i], coarse[i]) {
+        if keeps_fine(fine[i], coarse[i]) {
+            let gap = (fine[i] - coarse[i]) / level_deg;
+            fine_conf[i] = fine_conf[i].max(coarse_conf[i]) * (-gap * gap).exp();
+        } else {
             fine[i] = coarse[i];
-            fine_conf[i] = coarse_conf[i];
+            fine_conf[i] = 0.0;
         }
     }
 }
@@ -55,13 +67,16 @@ mod tests {
     }
 
     #[test]
-    fn merge_takes_value_and_confidence_from_one_pass() {
-        let mut fine = vec![10.3, 11.0, 3.5, 30.0];
-        let mut conf = vec![0.9, 0.8, 0.7, 0.6];
-        let coarse = [10.0, 10.0, 1.5, 20.0];
-        let coarse_conf = [0.1, 0.2, 0.3, 0.4];
-        merge(&mut fine, &mut conf, &coarse, &coarse_conf);
-        assert_eq!(fine, vec![10.3, 10.0, 3.5, 20.0]);
-        assert_eq!(conf, vec![0.9, 0.2, 0.7, 0.4]);
+    fn merge_keeps_confirmed_matches_and_trusts_them_as_far_as_the_passes_agree() {
+        let mut fine = vec![10.0, 10.3, 11.0, 3.5, 30.0];
+        let mut conf = vec![0.6, 0.9, 0.8, 0.7, 0.6];
+        let coarse = [10.0, 10.0, 10.0, 1.5, 20.0];
+        let coarse_conf = [0.8, 0.1, 0.2, 0.3, 0.4];
+        merge(&mut fine, &mut conf, &coarse, &coarse_conf, 0.3);
+        assert_eq!(fine, vec![10.0, 10.3, 10.0, 3.5, 20.0]);
+        let expect = [0.8, 0.9 * (-1.0f32).exp(), 0.0, 0.7 * (-(2.0f32 / 0.3).powi(2)).exp(), 0.0];
+        for (c, e) in conf.iter().zip(expect) {
+            assert!((c - e).abs() < 1e-6, "{conf:?} against {expect:?}");
+        }
     }
 }
