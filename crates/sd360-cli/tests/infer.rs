@@ -284,7 +284,7 @@ fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
     let (mae, sure_mae, kept) = sgm_errors(&disp, &c.data);
     // Measured 2026-12-22: 0.39° over all pixels (0.51° before the propagation, 0.40° with the
     // previous one's weighted mean), 0.13° over the 40 % of confidence >= 0.5. 2026-12-25, with
-    // the half-height check this 512-row pair now gets: 0.35° (0.36° without), 0.13° on 40 %.
+    // the half-height check this 512-row pair now gets: 0.35° (0.36° without), 0.12° on 65 %.
     assert!(mae < 0.6, "disparity MAE {mae}°");
     assert!(sure_mae < 0.5 * mae && kept > 0.3, "confident: {sure_mae}° on {kept} of the pixels");
 
