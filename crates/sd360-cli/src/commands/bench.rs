@@ -44,7 +44,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     let start = Instant::now();
     let model = Model::from_path(&a.model)?;
     let info = model.info.clone();
-    if matches!(a.backend, BenchBackend::Sgm | BenchBackend::SgmOne) {
+    if is_matcher(a.backend) {
         drop(model);
         return sgm_worker(a, &info);
     }
@@ -307,6 +307,11 @@ fn print_profiles(report: &Value) {
     }
 }
 
+/// The engines that run semi-global matching instead of the network.
+fn is_matcher(b: BenchBackend) -> bool {
+    matches!(b, BenchBackend::Sgm | BenchBackend::SgmOne)
+}
+
 fn backend_name(b: BenchBackend) -> &'static str {
     match b {
         BenchBackend::Cpu => "cpu",
@@ -561,7 +566,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
                 .arg(backend_name(b))
                 .args(["--runs", &a.runs.to_string(), "--warmup", &a.warmup.to_string()])
                 .args(["--threads", &a.threads.to_string()]);
-            if a.profile && !matches!(b, BenchBackend::Gpu | BenchBackend::Sgm | BenchBackend::SgmOne) {
+            if a.profile && !(b == BenchBackend::Gpu || is_matcher(b)) {
                 cmd.arg("--profile");
             }
             let result = run_child(cmd, &bar).and_then(|out| {
@@ -571,7 +576,7 @@ pub fn bench(a: &BenchArgs) -> Result<()> {
             bar.inc(1);
             match result {
                 Ok(w) => {
-                    let first = if matches!(b, BenchBackend::Sgm | BenchBackend::SgmOne) { "matcher" } else { "network" };
+                    let first = if is_matcher(b) { "matcher" } else { "network" };
                     for (kind, key, peak_key) in
                         [(first, "network", "peak_network_mib"), ("estimate", "estimate", "peak_mib")]
                     {
