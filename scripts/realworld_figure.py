@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """The shipped model on pairs it was not trained on, without ground truth: a picture to look at.
 
-    .venv/bin/python scripts/realworld_figure.py TOP_DIR BOTTOM_DIR [-o docs/figures/realworld.png] [--methods network,sgm]
+    .venv/bin/python scripts/realworld_figure.py TOP_DIR BOTTOM_DIR [-o docs/figures/realworld.png] [--methods network,sgm,fused]
     .venv/bin/python scripts/realworld_figure.py TOP_DIR BOTTOM_DIR --network previous=OLD.onnx --network new=NEW.onnx
 
 runs `sd360 infer` over the matching file names of TOP_DIR and BOTTOM_DIR (for example the
@@ -67,7 +67,7 @@ def main(argv=None) -> int:
         if m == "network" and networks:
             columns += [(name, "network", path) for name, path in networks]
         else:
-            columns.append((m, m, a.model if m == "network" else None))
+            columns.append((m, m, a.model if m in ("network", "fused") else None))
     if len({c[0] for c in columns}) != len(columns):
         raise SystemExit("two columns have the same label")
     ratios: dict[str, dict[str, float]] = {}

@@ -24,7 +24,8 @@ pub enum Command {
     #[command(after_help = "Examples:\n  sd360 infer top.png bottom.png -o depth.exr\n  \
 sd360 infer top.png bottom.png -o depth.png --disparity disp.npy --ply cloud.ply --preview depth_preview.png\n  \
 sd360 infer --top-dir up/ --bottom-dir down/ --out-dir out/ --outputs depth,preview,ply\n  \
-sd360 infer top.jpg bottom.jpg --method sgm -o depth.exr --confidence confidence.png\n\n\
+sd360 infer top.jpg bottom.jpg --method sgm -o depth.exr --confidence confidence.png\n  \
+sd360 infer top.jpg bottom.jpg --method fused -o depth.exr\n\n\
 Without --model the default model built into the binary runs. Inputs of any 2:1 size are resized\n\
 to the model's size and the result back; disparity in degrees does not depend on resolution.")]
     Infer(InferArgs),
@@ -118,7 +119,7 @@ pub struct EvalArgs {
     /// Print one line per image (by default only when there are at most 20).
     #[arg(long)]
     pub per_image: bool,
-    /// With a method that gives a confidence (sgm): also report the metrics over the pixels of at
+    /// With a method that gives a confidence (sgm, fused): also report the metrics over the pixels of at
     /// least this confidence, and the fraction kept.
     #[arg(long, default_value_t = 0.5)]
     pub min_confidence: f32,
@@ -132,9 +133,9 @@ pub struct EvalArgs {
 /// How a model is loaded and run; shared by `infer` and `eval` so both run a model the same way.
 #[derive(Debug, Args)]
 pub struct RunArgs {
-    /// How depth is estimated: the network (a trained model), or semi-global matching along the
+    /// How depth is estimated: the network (a trained model), semi-global matching along the
     /// columns (no weights, no training domain, about 20x faster on the CPU; weaker on plain
-    /// surfaces, noisy images and misaligned rigs).
+    /// surfaces, noisy images and misaligned rigs), or both fused.
     #[arg(long, value_enum, default_value_t = MethodArg::Network)]
     pub method: MethodArg,
     #[command(flatten)]
@@ -173,9 +174,12 @@ pub enum MethodArg {
     Network,
     /// Semi-global matching: census costs, 8 wrapping paths, a top-bottom consistency check.
     Sgm,
+    /// Both: the matcher's disparity where its confidence is at least 0.5, the network's
+    /// elsewhere (better than either on images unlike the network's training renders).
+    Fused,
 }
 
-/// Semi-global matching's settings (with --method sgm); unset ones keep the library's defaults.
+/// Semi-global matching's settings (with --method sgm or fused); unset ones keep the library's defaults.
 #[derive(Debug, Args)]
 pub struct SgmArgs {
     /// Largest disparity searched, degrees [default: 68].
@@ -229,7 +233,8 @@ pub struct InferArgs {
     /// more) and the best constant disparity's, a sanity check for pairs without ground truth.
     #[arg(long)]
     pub photometric: bool,
-    /// Confidence map, 0 (a guess) to 1 (.exr, .png × 65535, .npy); --method sgm only.
+    /// Confidence map, 0 (a guess) to 1 (.exr, .png × 65535, .npy); --method sgm or fused
+    /// (the matcher's).
     #[arg(long, conflicts_with = "top_dir")]
     pub confidence: Option<PathBuf>,
 
@@ -292,7 +297,7 @@ pub enum OutputKind {
     Disparity,
     Preview,
     Ply,
-    /// --method sgm only.
+    /// --method sgm or fused only.
     Confidence,
 }
 

@@ -295,3 +295,21 @@ fn sgm_is_evaluated_like_a_model_with_figures_over_its_confident_pixels() {
     let e = fails(&sd360(&["eval", "--data", d, "--method", "sgm", "--min-confidence", "1.5"]));
     assert!(e.contains("--min-confidence must be in [0, 1]"), "{e}");
 }
+
+#[test]
+fn fused_is_evaluated_at_the_pairs_size_with_both_parts_in_the_report() {
+    let out = tempfile::tempdir().unwrap();
+    let report = out.path().join("r.json");
+    let d = dataset().to_str().unwrap();
+    ok(&sd360(&["eval", "--data", d, "--method", "fused", "--report", report.to_str().unwrap()]));
+    let j: Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(j["method"], "fused");
+    assert_eq!(j["model"]["trained_size"], serde_json::json!([256, 512]), "the default model");
+    assert_eq!(j["sgm"]["paths"], "eight");
+    // The network resizes its input itself; the matcher gets the pair's own pixels (the network
+    // alone is evaluated at its trained size).
+    assert_eq!(j["evaluation"]["resolution"], serde_json::json!([64, 128]));
+    let all = j["overall"]["disp_mae"].as_f64().unwrap();
+    assert!(all.is_finite() && all < 5.0, "disparity MAE {all}°");
+    assert!(j["overall"]["confident"]["kept"].as_f64().unwrap() > 0.0);
+}

@@ -297,6 +297,44 @@ fn sgm_on_the_example_pair_beats_chance_and_its_confidence_means_something() {
     assert!(mae < 0.9 * raw_mae, "propagated {mae}° against {raw_mae}° without");
 }
 
+#[test]
+fn fused_takes_the_matcher_where_it_is_confident_and_the_network_elsewhere() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = |name: &str| dir.path().join(name);
+    let (top, bottom) = (repo("examples/top.png"), repo("examples/bottom.png"));
+    let run = |extra: &[&Path]| {
+        let mut args: Vec<&Path> = vec![p("infer"), top.as_path(), bottom.as_path()];
+        args.extend_from_slice(extra);
+        let o = sd360(&args);
+        let stderr = String::from_utf8_lossy(&o.stderr).to_string();
+        assert!(o.status.success(), "{stderr}");
+        stderr
+    };
+    run(&[p("--disparity"), &f("net.npy")]);
+    run(&[p("--method"), p("sgm"), p("--disparity"), &f("sgm.npy"), p("--confidence"), &f("sgm_c.npy")]);
+    let said = run(&[p("--method"), p("fused"), p("--disparity"), &f("fused.npy"), p("--confidence"), &f("fused_c.npy")]);
+    assert!(said.contains("the network on") && said.contains("semi-global matching"), "{said}");
+    let read = |name: &str, kind| maps::read_map(&f(name), kind).unwrap().data;
+    let (net, sgm, conf) = (read("net.npy", MapKind::Disparity), read("sgm.npy", MapKind::Disparity), read("sgm_c.npy", MapKind::Confidence));
+    let (fused, fused_conf) = (read("fused.npy", MapKind::Disparity), read("fused_c.npy", MapKind::Confidence));
+    assert_eq!(fused_conf, conf, "the fusion's confidence is the matcher's");
+    let mut from_matcher = 0;
+    for i in 0..fused.len() {
+        let matcher = conf[i] >= sd360_core::fuse::MIN_CONFIDENCE && sgm[i] > 0.0;
+        let want = if matcher { sgm[i] } else { net[i] };
+        from_matcher += matcher as usize;
+        // Each run is its own process; the network's threads may sum in another order.
+        assert!((fused[i] - want).abs() <= 1e-4 * want.abs().max(1.0), "pixel {i}: {} against {want}", fused[i]);
+    }
+    let share = from_matcher as f64 / fused.len() as f64;
+    assert!((0.2..0.95).contains(&share), "{share} of the pixels from the matcher");
+    // Measured 2026-12-25 (default model a968633): network 0.393°, matcher 0.35°, fused 0.370°
+    // disparity MAE.
+    let (net_mae, _, _) = sgm_errors(&f("net.npy"), &conf);
+    let (fused_mae, _, _) = sgm_errors(&f("fused.npy"), &conf);
+    assert!(fused_mae < net_mae, "fused {fused_mae}° against the network's {net_mae}°");
+}
+
 fn sgm_on_the_example(extra: &[&Path]) -> std::process::Output {
     let (top, bottom) = (repo("examples/top.png"), repo("examples/bottom.png"));
     let mut args: Vec<&Path> = vec![p("infer"), top.as_path(), bottom.as_path(), p("--method"), p("sgm")];
@@ -336,6 +374,8 @@ fn confidence_needs_the_matcher_and_model_flags_the_network() {
         (args(&[p("--confidence"), &conf]), "add --method sgm"),
         (args(&[p("--method"), p("sgm"), p("--model"), p("m.onnx"), p("-o"), &conf]), "semi-global matching has no weights"),
         (args(&[p("--sgm-p1"), p("5"), p("-o"), &conf]), "--sgm-* settings are for --method sgm"),
+        (args(&[p("--method"), p("fused"), p("--sgm-p1"), p("200"), p("-o"), &conf]), "P1 < P2"),
+        (args(&[p("--method"), p("fused"), p("--model"), p("missing.onnx"), p("-o"), &conf]), "missing.onnx"),
         (args(&[p("--method"), p("sgm"), p("--sgm-p1"), p("200"), p("-o"), &conf]), "P1 < P2"),
         (args(&[p("--method"), p("sgm"), p("--sgm-propagation=-1"), p("-o"), &conf]), "propagation's reach must be in (0, 360]"),
         (args(&[p("--method"), p("sgm"), p("--sgm-coarse-from"), p("20"), p("-o"), &conf]), "half-height pass needs a matching height of at least 32 rows"),

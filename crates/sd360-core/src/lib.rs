@@ -5,6 +5,7 @@
 //! - [`io`]: colour images in (PNG/JPEG), depth/disparity maps out (EXR, 16-bit PNG, NPY), colour-mapped
 //!   previews and PLY point clouds, every file written atomically.
 //! - [`sgm`]: semi-global matching, the training-free estimator beside the network.
+//! - [`fuse`]: the network and the matcher in one map (`--method fused`).
 //! - [`photometric`]: the photometric check for pairs without ground truth (SPEC section 5).
 //! - [`rig`]: real rigs: the `rig.json` description, re-projection onto the common axis, and
 //!   estimation of a rig from its own pairs (`sd360 align`).
@@ -13,6 +14,7 @@
 pub mod backend;
 pub mod error;
 pub mod eval;
+pub mod fuse;
 #[doc(hidden)]
 pub mod fuzz;
 pub mod geometry;

@@ -1,5 +1,5 @@
 //! The estimator that `infer` and `eval` run: the model (a file, or the one built into the
-//! binary) on a backend, with wrap or edge padding, or semi-global matching. One function, so
+//! binary) on a backend, with wrap or edge padding, semi-global matching, or both fused. One function, so
 //! both commands always run a method the same way.
 
 use crate::args::{MethodArg, RunArgs, SgmArgs};
@@ -22,8 +22,8 @@ pub fn build(run: &RunArgs) -> Result<(Estimator, Option<PathBuf>)> {
         eprintln!("sd360: running {}", estimator.describe());
         return Ok((estimator, None));
     }
-    if sgm_flags_given(&run.sgm) {
-        bail!("--sgm-* settings are for --method sgm");
+    if run.method == MethodArg::Network && sgm_flags_given(&run.sgm) {
+        bail!("--sgm-* settings are for --method sgm or fused");
     }
     let model = model_source::load(run.model.as_deref())?;
     let precision = run.precision.resolve(run.backend, run.model.is_none())?;
@@ -33,7 +33,11 @@ pub fn build(run: &RunArgs) -> Result<(Estimator, Option<PathBuf>)> {
     } else {
         Padding::Wrap
     };
-    let estimator = Estimator::new(model.info.clone(), backend, padding);
+    let estimator = if run.method == MethodArg::Fused {
+        Estimator::fused(model.info.clone(), backend, padding, sgm_params(&run.sgm), run.threads)?
+    } else {
+        Estimator::new(model.info.clone(), backend, padding)
+    };
     eprintln!(
         "sd360: {} ({})",
         model.info.summary(),

@@ -111,8 +111,8 @@ pub fn infer(a: &InferArgs) -> Result<()> {
         confidence: a.confidence.clone(),
     };
     let wants_confidence = a.confidence.is_some() || (a.top_dir.is_some() && a.outputs.contains(&OutputKind::Confidence));
-    if wants_confidence && a.run.method != MethodArg::Sgm {
-        bail!("only semi-global matching gives a confidence: add --method sgm");
+    if wants_confidence && a.run.method == MethodArg::Network {
+        bail!("only semi-global matching gives a confidence: add --method sgm or --method fused");
     }
     if a.top_dir.is_none() {
         single.check()?;

@@ -7,7 +7,7 @@ use super::{Dataset, SampleResult};
 use crate::error::Result;
 use crate::io::write_atomic;
 use crate::model::ModelInfo;
-use crate::pipeline::Estimator;
+use crate::pipeline::{Estimator, Method};
 use crate::sgm::SgmParams;
 use crate::preprocess::Padding;
 use serde::Serialize;
@@ -211,7 +211,7 @@ pub struct Settings {
     /// Columns added on each side (the model's `wrap_pad`).
     pub pad_columns: usize,
     pub baseline_m: f64,
-    /// `model` or `--baseline`.
+    /// `model`, `--baseline`, or `default` (the matcher alone).
     pub baseline_from: &'static str,
     pub max_disparity_deg: f64,
     pub depth_crop_fraction: f64,
@@ -238,8 +238,11 @@ impl Settings {
         baseline: f64,
         from_flag: bool,
     ) -> Self {
-        let Some(info) = estimator.info() else {
-            return Self::for_matcher(dataset, sizes, baseline, from_flag);
+        let info = match estimator.info() {
+            Some(info) if estimator.method() == Method::Network => info,
+            // The fusion's baseline is its model's.
+            Some(_) => return Self::for_matcher(dataset, sizes, baseline, if from_flag { "--baseline" } else { "model" }),
+            None => return Self::for_matcher(dataset, sizes, baseline, if from_flag { "--baseline" } else { "default" }),
         };
         let (h, w) = (info.trained_height, info.trained_width);
         let other: Vec<String> =
@@ -290,9 +293,10 @@ impl Settings {
 }
 
 impl Settings {
-    /// Semi-global matching runs at each pair's own size (its own height cap aside: it resizes
-    /// internally and back), with wrap-around paths and no padding.
-    fn for_matcher(dataset: &Dataset, sizes: &[(usize, usize)], baseline: f64, from_flag: bool) -> Self {
+    /// Semi-global matching, alone or fused with the network, runs at each pair's own size (its
+    /// own height cap aside: it resizes internally and back), with wrap-around paths and no
+    /// padding (the network inside the fusion resizes and pads its own input).
+    fn for_matcher(dataset: &Dataset, sizes: &[(usize, usize)], baseline: f64, baseline_from: &'static str) -> Self {
         let (h, w) = sizes.first().copied().unwrap_or((0, 0));
         Self {
             resolution: [h, w],
@@ -301,7 +305,7 @@ impl Settings {
             padding: "wrap",
             pad_columns: 0,
             baseline_m: baseline,
-            baseline_from: if from_flag { "--baseline" } else { "default" },
+            baseline_from,
             max_disparity_deg: MAX_DISPARITY_DEG,
             depth_crop_fraction: CROP_FRACTION,
             depth_crop_rows: crop_rows(h),
