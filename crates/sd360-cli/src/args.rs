@@ -533,6 +533,9 @@ pub enum BenchBackend {
     Sgm,
     /// `sgm` at one height (`--sgm-coarse-from 0`): what the half-height check costs.
     SgmOne,
+    /// `cpu` (fp32) and `sgm` together as `--method fused` runs them: its `network` row is the
+    /// network alone, its `estimate` row both and the merge.
+    Fused,
 }
 
 #[derive(Debug, Args)]

@@ -50,7 +50,7 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     }
     let mut extra = json!({});
     let backend: Box<dyn Backend> = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuF2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain => {
+        BenchBackend::Cpu | BenchBackend::CpuAvx2 | BenchBackend::CpuF2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 | BenchBackend::CpuTractConv | BenchBackend::CpuPlain | BenchBackend::Fused => {
             Box::new(backend::tract::TractBackend::with_options(&model, &tract_options(a))?)
         }
         BenchBackend::Sgm | BenchBackend::SgmOne => unreachable!("handled above"),
@@ -89,8 +89,12 @@ pub fn worker(a: &BenchWorkerArgs) -> Result<()> {
     }
     let peak_network = vm_hwm_mib();
     let heap_peak_network = crate::heap::take_peak() as f64 / MIB;
-    let describe = backend.describe();
-    let mut estimator = Estimator::new(info.clone(), backend, Padding::Wrap);
+    let mut estimator = if a.backend == BenchBackend::Fused {
+        Estimator::fused(info.clone(), backend, Padding::Wrap, sd360_core::sgm::SgmParams::default(), a.threads)?
+    } else {
+        Estimator::new(info.clone(), backend, Padding::Wrap)
+    };
+    let describe = estimator.describe();
     let estimate = time_estimates(a.runs, &mut estimator, &top, &bottom)?;
     let peak = vm_hwm_mib();
     drop(estimator); // so that the profile's heap holds one plan, as the timed runs did
@@ -196,7 +200,7 @@ fn sgm_worker(a: &BenchWorkerArgs, info: &sd360_core::model::ModelInfo) -> Resul
 fn tract_options(a: &BenchWorkerArgs) -> backend::tract::TractOptions {
     use backend::tract::{Isa, Precision, Tiles, TractOptions};
     let kernel = match a.backend {
-        BenchBackend::Cpu | BenchBackend::CpuF2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 => TractOptions::default().kernel,
+        BenchBackend::Cpu | BenchBackend::CpuF2 | BenchBackend::CpuDirect | BenchBackend::CpuBf16 | BenchBackend::Fused => TractOptions::default().kernel,
         BenchBackend::CpuAvx2 => Some(Isa::Avx2),
         _ => None,
     };
@@ -324,6 +328,7 @@ fn backend_name(b: BenchBackend) -> &'static str {
         BenchBackend::Gpu => "gpu",
         BenchBackend::Sgm => "sgm",
         BenchBackend::SgmOne => "sgm-one",
+        BenchBackend::Fused => "fused",
     }
 }
 

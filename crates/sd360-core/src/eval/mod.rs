@@ -6,8 +6,8 @@
 //! - the same resolution: the metrics are computed at the model's trained size. Images of another
 //!   size are resized to it (the triangle filter `sd360 infer` uses; the trainer uses PIL's
 //!   bilinear on 8-bit images, so inputs then differ by up to about half a grey level) and the
-//!   ground truth and its mask by nearest neighbour with PIL's sampling positions;
-//!   (the matcher and the fusion are measured at each pair's own size instead, as they run);
+//!   ground truth and its mask by nearest neighbour with PIL's sampling positions (the matcher
+//!   and the fusion are measured at each pair's own size instead, as they run);
 //! - the same valid pixels: the split's `valid_up` masks where it has them (a partial folder is
 //!   refused, as the trainer refuses it), else `0 < gt < 68`;
 //! - the same padding: the `wrap_pad` columns recorded in the model file, which the trainer's
