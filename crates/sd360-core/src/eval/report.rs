@@ -238,11 +238,15 @@ impl Settings {
         baseline: f64,
         from_flag: bool,
     ) -> Self {
+        // The network's baseline, alone or in the fusion, is its model's.
+        let baseline_from = match (from_flag, estimator.info()) {
+            (true, _) => "--baseline",
+            (false, Some(_)) => "model",
+            (false, None) => "default",
+        };
         let info = match estimator.info() {
             Some(info) if estimator.method() == Method::Network => info,
-            // The fusion's baseline is its model's.
-            Some(_) => return Self::for_matcher(dataset, sizes, baseline, if from_flag { "--baseline" } else { "model" }),
-            None => return Self::for_matcher(dataset, sizes, baseline, if from_flag { "--baseline" } else { "default" }),
+            _ => return Self::for_matcher(dataset, sizes, baseline, baseline_from),
         };
         let (h, w) = (info.trained_height, info.trained_width);
         let other: Vec<String> =
@@ -280,7 +284,7 @@ impl Settings {
             },
             pad_columns: info.wrap_pad,
             baseline_m: baseline,
-            baseline_from: if from_flag { "--baseline" } else { "model" },
+            baseline_from,
             max_disparity_deg: MAX_DISPARITY_DEG,
             depth_crop_fraction: CROP_FRACTION,
             depth_crop_rows: crop_rows(h),
